@@ -1,0 +1,35 @@
+"""pvid_jax: pilot-vehicle identification from sampled tracking data.
+
+ARX least squares read through the w' transform, Fourier coefficients on a sum of sines,
+and continuous-time output-error fits of H(s) e^{-tau s} with a continuous delay, batched
+over runs with JAX. All JAX work runs in float64 inside a local context; the global JAX
+configuration is never changed.
+"""
+
+from pvid_jax.runs import DataError, Runs
+
+# signals
+# from pvid_jax.signals import TABLE2, SumOfSines, detect_frequencies, sum_of_sines
+
+# loading
+# from pvid_jax.loading import load_runs
+
+# synthetic
+# from pvid_jax import synthetic
+
+# sampled-data conversion
+# from pvid_jax.sampled import ...
+
+# arx
+# from pvid_jax.arx import ArxFit, ArxModel, arx_model, fit_arx
+
+# fourier
+# from pvid_jax.fourier import fourier_coefficients
+
+# analysis
+# from pvid_jax.analysis import compare_conditions, crossover, fit_crossover_model, linear_correlation
+
+# output error
+# from pvid_jax.oe import OEFit, fit_oe
+
+__version__ = "0.1.0"

@@ -1,0 +1,1 @@
+"""Loading runs from CSV, NPZ and MATLAB files, with strict validation."""

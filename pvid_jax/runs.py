@@ -1,0 +1,129 @@
+"""A batch of sampled tracking runs: the one data type every method consumes."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+class DataError(ValueError):
+    """Bad input data. The message names the run (file), the column and what is wrong."""
+
+
+@dataclass(frozen=True, eq=False)
+class Runs:
+    """Sampled runs, stacked as ``[runs, samples]`` arrays.
+
+    Attributes:
+        input: the identifier's input, e.g. the error e, ``[runs, samples]``.
+        output: the identifier's output, e.g. the vehicle output or the stick, ``[runs, samples]``.
+        dt: sample time in s, common to all runs.
+        names: one name per run (the file name for loaded data).
+        conditions: one condition label per run ("" when there is none).
+        mask: ``[runs, samples]`` bool, True on real samples. Shorter runs are padded
+            at the end with their last value and masked out; nothing is cut.
+        forcing: the forcing function (command or disturbance), ``[runs, samples]``, or None.
+        truth: for simulated data, one dict of known true values per run; otherwise None.
+    """
+
+    input: np.ndarray
+    output: np.ndarray
+    dt: float
+    names: tuple[str, ...]
+    conditions: tuple[str, ...]
+    mask: np.ndarray | None = None
+    forcing: np.ndarray | None = None
+    truth: tuple[dict, ...] | None = field(default=None, repr=False)
+
+    def __post_init__(self):
+        u = np.atleast_2d(np.asarray(self.input, dtype=np.float64))
+        y = np.atleast_2d(np.asarray(self.output, dtype=np.float64))
+        if u.shape != y.shape:
+            raise DataError(f"input has shape {u.shape} but output has shape {y.shape}; both must be [runs, samples]")
+        mask = np.ones(u.shape, bool) if self.mask is None else np.atleast_2d(np.asarray(self.mask, bool))
+        if mask.shape != u.shape:
+            raise DataError(f"mask has shape {mask.shape}, expected {u.shape}")
+        forcing = None
+        if self.forcing is not None:
+            forcing = np.atleast_2d(np.asarray(self.forcing, dtype=np.float64))
+            if forcing.shape != u.shape:
+                raise DataError(f"forcing has shape {forcing.shape}, expected {u.shape}")
+        if not (np.isfinite(self.dt) and self.dt > 0):
+            raise DataError(f"dt must be a positive number of seconds, got {self.dt!r}")
+        names = tuple(self.names)
+        conditions = tuple(self.conditions)
+        if len(names) != u.shape[0] or len(conditions) != u.shape[0]:
+            raise DataError(f"{u.shape[0]} runs but {len(names)} names and {len(conditions)} conditions")
+        if self.truth is not None and len(self.truth) != u.shape[0]:
+            raise DataError(f"{u.shape[0]} runs but {len(self.truth)} truth records")
+        for name, value in (("input", u), ("output", y), ("mask", mask), ("forcing", forcing)):
+            object.__setattr__(self, name, value)
+        object.__setattr__(self, "dt", float(self.dt))
+        object.__setattr__(self, "names", names)
+        object.__setattr__(self, "conditions", conditions)
+
+    @property
+    def n_runs(self) -> int:
+        return self.input.shape[0]
+
+    @property
+    def n_samples(self) -> int:
+        """Samples per row of the padded arrays (the longest run)."""
+        return self.input.shape[1]
+
+    @property
+    def lengths(self) -> np.ndarray:
+        """Number of real samples in each run."""
+        return self.mask.sum(axis=1)
+
+    def __len__(self) -> int:
+        return self.n_runs
+
+    def select(self, index) -> "Runs":
+        """A sub-batch: ``index`` is an int, a slice, a list of ints or a bool array over runs.
+
+        The result is trimmed to its own longest run, so one run selected alone has
+        exactly the arrays it would have had if it had been loaded alone.
+        """
+        idx = np.arange(self.n_runs)[index]
+        idx = np.atleast_1d(idx)
+        keep = int(self.mask[idx].sum(axis=1).max())
+        pick = lambda a: None if a is None else a[idx, :keep]
+        return Runs(
+            input=pick(self.input),
+            output=pick(self.output),
+            dt=self.dt,
+            names=tuple(self.names[i] for i in idx),
+            conditions=tuple(self.conditions[i] for i in idx),
+            mask=pick(self.mask),
+            forcing=pick(self.forcing),
+            truth=None if self.truth is None else tuple(self.truth[i] for i in idx),
+        )
+
+
+def stack_runs(signals, *, dt, names, conditions, truth=None) -> Runs:
+    """Stack runs of possibly unequal length into a padded, masked :class:`Runs`.
+
+    ``signals`` is a list of dicts with 1-D arrays under ``"input"``, ``"output"`` and
+    optionally ``"forcing"``. Each run is padded at its end with its last value.
+    """
+    lengths = [len(s["input"]) for s in signals]
+    n = max(lengths)
+    has_forcing = all(s.get("forcing") is not None for s in signals)
+
+    def pad(x):
+        x = np.asarray(x, dtype=np.float64)
+        return np.concatenate([x, np.full(n - len(x), x[-1])])
+
+    mask = np.array([np.arange(n) < L for L in lengths])
+    return Runs(
+        input=np.stack([pad(s["input"]) for s in signals]),
+        output=np.stack([pad(s["output"]) for s in signals]),
+        dt=dt,
+        names=tuple(names),
+        conditions=tuple(conditions),
+        mask=mask,
+        forcing=np.stack([pad(s["forcing"]) for s in signals]) if has_forcing else None,
+        truth=None if truth is None else tuple(truth),
+    )

@@ -1,0 +1,1 @@
+"""Simulated tracking runs with known truth (the embedded default data). CONTRACT in DEVPLAN.md."""
