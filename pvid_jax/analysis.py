@@ -1,1 +1,271 @@
-"""Crossover frequency, phase margin, effective delay, crossover-model fit, rho^2 and Wilcoxon. CONTRACT in DEVPLAN.md."""
+"""Crossover frequency, phase margin, effective delay, crossover-model fit, rho^2 and Wilcoxon.
+
+The crossover model (Eq. 1 of the seed) is L(j omega) ~ omega_c/(j omega) e^{-j omega tau_e}.
+For any open-loop response L: omega_c (rad/s) is where |L| = 1; the phase margin (deg)
+is 180 + phase(L(j omega_c)); tau_e (s) is the delay that gives the crossover model the
+same phase at omega_c, tau_e = (90 - PM) (pi/180) / omega_c.
+
+Phase branch: phases are unwrapped along frequency, starting on the branch where the
+phase at the lowest frequency lies in (-270, 90] deg (so type-0, type-1 and type-2 loops
+start near 0, -90 and -180 deg).
+
+All functions here are NumPy/SciPy; batches are leading axes (or Python loops).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import numpy as np
+import scipy.optimize
+import scipy.signal
+import scipy.stats
+
+__all__ = [
+    "compare_conditions",
+    "crossover",
+    "crossover_of",
+    "fit_crossover_model",
+    "linear_correlation",
+    "linear_correlation_coherence",
+]
+
+
+def _unwrapped_phase(response: np.ndarray) -> np.ndarray:
+    """Unwrapped phase in rad along the last axis, on the branch described in the module doc."""
+    phase = np.unwrap(np.angle(response), axis=-1)
+    first = phase[..., :1]
+    turns = np.floor((-1.5 * np.pi - first) / (2 * np.pi)) + 1  # puts first in (-3pi/2, pi/2]
+    return phase + 2 * np.pi * turns
+
+
+def _margins(wc, phase_rad):
+    phase_margin_deg = 180.0 + np.degrees(phase_rad)
+    with np.errstate(divide="ignore", invalid="ignore"):  # rows without a crossing become NaN later
+        tau_e = np.radians(90.0 - phase_margin_deg) / wc
+    return phase_margin_deg, tau_e
+
+
+def crossover(omega, response) -> dict:
+    """Crossover of sampled responses on an ascending frequency grid.
+
+    The lowest frequency where |L| crosses 1 (either way), located by linear interpolation
+    of log|L| against log omega; the unwrapped phase is interpolated linearly in omega
+    (exact for omega_c/s e^{-tau s}).
+
+    Args:
+        omega: ``[freqs]`` ascending, rad/s, > 0.
+        response: complex L(j omega), ``[..., freqs]`` (e.g. ``[runs, freqs]``).
+
+    Returns:
+        dict of ``[...]`` arrays: wc (rad/s), phase_margin_deg (deg), tau_e (s); NaN where
+        |L| never crosses 1 on the grid.
+    """
+    omega = np.asarray(omega, dtype=np.float64)
+    response = np.asarray(response, dtype=complex)
+    if omega.ndim != 1 or response.shape[-1] != omega.size or omega.size < 2:
+        raise ValueError(f"omega must be [freqs] (>= 2) matching response [..., freqs]; got {omega.shape} and {response.shape}")
+    if not (np.all(omega > 0) and np.all(np.diff(omega) > 0)):
+        raise ValueError("omega must be positive and strictly ascending (rad/s)")
+    batch = response.shape[:-1]
+    flat = response.reshape(-1, omega.size)
+    with np.errstate(divide="ignore"):
+        log_magnitude = np.log(np.abs(flat))
+    phase = _unwrapped_phase(flat)
+    above = log_magnitude > 0
+    crossing = (above[:, :-1] != above[:, 1:]) & np.isfinite(log_magnitude[:, :-1]) & np.isfinite(log_magnitude[:, 1:])
+    found = crossing.any(axis=1)
+    k = np.argmax(crossing, axis=1)
+    rows = np.arange(flat.shape[0])
+    m0, m1 = log_magnitude[rows, k], log_magnitude[rows, k + 1]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        fraction = m0 / (m0 - m1)
+    log_w = np.log(omega)
+    with np.errstate(invalid="ignore"):
+        wc = np.exp(log_w[k] + fraction * (log_w[k + 1] - log_w[k]))
+        phase_at = phase[rows, k] + (wc - omega[k]) / (omega[k + 1] - omega[k]) * (phase[rows, k + 1] - phase[rows, k])
+    phase_margin_deg, tau_e = _margins(wc, phase_at)
+    out = dict(wc=wc, phase_margin_deg=phase_margin_deg, tau_e=tau_e)
+    return {key: np.where(found, value, np.nan).reshape(batch) for key, value in out.items()}
+
+
+def crossover_of(
+    response: Callable[[np.ndarray], np.ndarray],
+    *,
+    omega_min: float = 1e-3,
+    omega_max: float = 1e3,
+    points: int = 4000,
+) -> dict:
+    """Crossover of a parametric response: a dense log grid, then a root refine of log|L| = 0.
+
+    Args:
+        response: callable omega ``[freqs]`` (rad/s) -> complex L(j omega) ``[freqs]``.
+        omega_min, omega_max: search range in rad/s; points: grid size.
+
+    Returns:
+        dict(wc rad/s, phase_margin_deg deg, tau_e s) of floats; NaN when |L| does not cross
+        1 in the range. The phase is unwrapped along the grid up to wc.
+    """
+    grid = np.geomspace(omega_min, omega_max, points)
+    values = np.asarray(response(grid), dtype=complex)
+    with np.errstate(divide="ignore"):
+        log_magnitude = np.log(np.abs(values))
+    above = log_magnitude > 0
+    crossing = np.flatnonzero((above[:-1] != above[1:]) & np.isfinite(log_magnitude[:-1]) & np.isfinite(log_magnitude[1:]))
+    if crossing.size == 0:
+        return dict(wc=np.nan, phase_margin_deg=np.nan, tau_e=np.nan)
+    k = crossing[0]
+
+    def log_gain(log_w):
+        return np.log(np.abs(np.asarray(response(np.array([np.exp(log_w)])), dtype=complex)[0]))
+
+    wc = float(np.exp(scipy.optimize.brentq(log_gain, np.log(grid[k]), np.log(grid[k + 1]), xtol=1e-14, rtol=1e-15)))
+    path = np.concatenate([values[: k + 1], np.asarray(response(np.array([wc])), dtype=complex)])
+    phase_margin_deg, tau_e = _margins(wc, _unwrapped_phase(path)[-1])
+    return dict(wc=wc, phase_margin_deg=float(phase_margin_deg), tau_e=float(tau_e))
+
+
+def fit_crossover_model(omega, response, *, band: tuple[float, float] | None = None) -> dict:
+    """Least-squares fit of the crossover model omega_c/(j omega) e^{-j omega tau_e} over a band.
+
+    Residuals at each frequency: ln|L| - ln(omega_c/omega) (nepers) and
+    phase(L) + pi/2 + omega tau_e (rad), with unit weights. The two separate into linear
+    least squares with closed forms: ln omega_c = mean(ln|L| + ln omega),
+    tau_e = -sum omega (phase + pi/2) / sum omega^2.
+
+    Args:
+        omega: ``[freqs]`` rad/s, ascending (the phase is unwrapped along it).
+        response: complex ``[..., freqs]``.
+        band: (low, high) rad/s; only frequencies inside it are fitted. None: all.
+
+    Returns:
+        dict of ``[...]`` arrays: wc (rad/s), tau_e (s), phase_margin_deg (deg) of the fitted
+        model (90 - omega_c tau_e in deg), rms_log_magnitude (nepers), rms_phase_deg (deg),
+        n_frequencies (int).
+    """
+    omega = np.asarray(omega, dtype=np.float64)
+    response = np.asarray(response, dtype=complex)
+    if omega.ndim != 1 or response.shape[-1] != omega.size:
+        raise ValueError(f"omega must be [freqs] matching response [..., freqs]; got {omega.shape} and {response.shape}")
+    phase = _unwrapped_phase(response)
+    inside = np.ones(omega.size, bool) if band is None else (omega >= band[0]) & (omega <= band[1])
+    if inside.sum() < 2:
+        raise ValueError(f"band {band!r} rad/s holds {inside.sum()} frequencies of {omega}; need at least 2")
+    w = omega[inside]
+    log_magnitude = np.log(np.abs(response[..., inside]))
+    phase = phase[..., inside]
+    log_wc = np.mean(log_magnitude + np.log(w), axis=-1)
+    tau_e = -np.sum(w * (phase + np.pi / 2), axis=-1) / np.sum(w**2)
+    wc = np.exp(log_wc)
+    magnitude_residual = log_magnitude - (log_wc[..., None] - np.log(w))
+    phase_residual = phase + np.pi / 2 + w * tau_e[..., None]
+    return dict(
+        wc=wc,
+        tau_e=tau_e,
+        phase_margin_deg=90.0 - np.degrees(wc * tau_e),
+        rms_log_magnitude=np.sqrt(np.mean(magnitude_residual**2, axis=-1)),
+        rms_phase_deg=np.degrees(np.sqrt(np.mean(phase_residual**2, axis=-1))),
+        n_frequencies=int(inside.sum()),
+    )
+
+
+def linear_correlation(output_coefficients, *, reference_coefficients=None) -> np.ndarray:
+    """rho^2 (Eq. 9) at each forcing frequency from repeated runs with the same forcing.
+
+    rho^2 is the share of output power that is linearly correlated with the forcing. Over
+    R repeated runs the linear part of each output Fourier coefficient c_r (Eqs. 3-4) is
+    the same while remnant and gusts vary, so with P_lin = |mean c|^2 and
+    P_total = mean |c|^2,
+
+        rho^2 = (R P_lin - P_total) / ((R - 1) P_total),
+
+    the ratio with the noise share of |mean c|^2 (its expectation N/R) removed, so that
+    the estimate is unbiased for S/(S + N); it is clipped to [0, 1].
+
+    Args:
+        output_coefficients: complex ``[runs, freqs]`` (R >= 2 runs).
+        reference_coefficients: complex ``[runs, freqs]`` forcing coefficients. When given,
+            each run's output coefficient is rotated by the forcing's phase, so that runs
+            whose forcing started at another phase line up (the forcing amplitude is
+            assumed equal across runs).
+
+    Returns:
+        rho^2 ``[freqs]``, dimensionless.
+    """
+    c = np.asarray(output_coefficients, dtype=complex)
+    if c.ndim != 2 or c.shape[0] < 2:
+        raise ValueError(f"output_coefficients must be [runs, freqs] with at least 2 runs; got shape {c.shape}")
+    if reference_coefficients is not None:
+        reference = np.asarray(reference_coefficients, dtype=complex)
+        if reference.shape != c.shape:
+            raise ValueError(f"reference_coefficients has shape {reference.shape}, expected {c.shape}")
+        c = c * np.conj(reference) / np.abs(reference)
+    runs = c.shape[0]
+    linear_power = np.abs(c.mean(axis=0)) ** 2
+    total_power = np.mean(np.abs(c) ** 2, axis=0)
+    return np.clip((runs * linear_power - total_power) / ((runs - 1) * total_power), 0.0, 1.0)
+
+
+def linear_correlation_coherence(reference, output, *, dt: float, nperseg: int = 256):
+    """rho^2(omega) of one long run as the magnitude-squared coherence of forcing and output.
+
+    |Phi_do|^2 / (Phi_dd Phi_oo), Welch-averaged (scipy.signal.coherence, Hann windows,
+    50 % overlap). Meaningful where the forcing has power; with K averaged segments the
+    estimate is biased upward by about 1/K where rho^2 is small.
+
+    Args:
+        reference: forcing ``[samples]``; output: ``[samples]``; dt: sample time in s;
+        nperseg: samples per Welch segment.
+
+    Returns:
+        (omega ``[freqs]`` rad/s, rho^2 ``[freqs]``).
+    """
+    frequency_hz, coherence = scipy.signal.coherence(
+        np.asarray(reference, float), np.asarray(output, float), fs=1.0 / dt, nperseg=nperseg
+    )
+    return 2 * np.pi * frequency_hz, coherence
+
+
+def compare_conditions(values, conditions: Sequence[str], *, pair: tuple[str, str] | None = None) -> dict:
+    """Wilcoxon rank-sum test between two conditions (scipy.stats.ranksums, two-sided).
+
+    Args:
+        values: ``[runs]`` per-run values (e.g. crossover frequencies in rad/s). Non-finite
+            values (e.g. runs without a crossover) are left out and counted in ``dropped``.
+        conditions: ``[runs]`` condition labels.
+        pair: the two labels to compare; None when the labels hold exactly two conditions
+            (then in order of first appearance).
+
+    Returns:
+        dict(test="wilcoxon-rank-sum", conditions=(a, b), statistic (the normal z of the
+        rank sum of a), p, rank_sum (of a), n=(na, nb), mean=(..), median=(..), dropped).
+    """
+    values = np.asarray(values, dtype=np.float64).ravel()
+    labels = np.asarray([str(c) for c in conditions])
+    if labels.size != values.size:
+        raise ValueError(f"{values.size} values but {labels.size} condition labels")
+    present = list(dict.fromkeys(labels.tolist()))
+    if pair is None:
+        if len(present) != 2:
+            raise ValueError(f"conditions hold {len(present)} labels {present}; pass pair=(a, b) to choose two")
+        pair = (present[0], present[1])
+    for label in pair:
+        if label not in present:
+            raise ValueError(f"condition {label!r} not found; the labels are {present}")
+    finite = np.isfinite(values)
+    groups = [values[(labels == label) & finite] for label in pair]
+    if min(g.size for g in groups) == 0:
+        raise ValueError(f"a condition has no finite values: n = {tuple(g.size for g in groups)} for {pair}")
+    result = scipy.stats.ranksums(groups[0], groups[1])
+    ranks = scipy.stats.rankdata(np.concatenate(groups))
+    return dict(
+        test="wilcoxon-rank-sum",
+        conditions=tuple(pair),
+        statistic=float(result.statistic),
+        p=float(result.pvalue),
+        rank_sum=float(ranks[: groups[0].size].sum()),
+        n=(groups[0].size, groups[1].size),
+        mean=(float(groups[0].mean()), float(groups[1].mean())),
+        median=(float(np.median(groups[0])), float(np.median(groups[1]))),
+        dropped=int(sum(((labels == label) & ~finite).sum() for label in pair)),
+    )
