@@ -1,0 +1,628 @@
+"""load_runs: every file variant against the values written, every bad input against its message."""
+
+import warnings
+
+import numpy as np
+import pytest
+import scipy.io
+
+from pvid_jax.loading import MIN_SAMPLES, SkippedFile, SkippedFilesWarning, load_runs, load_runs_report
+from pvid_jax.runs import DataError
+
+DT = 0.02  # s
+N = 64
+
+
+def make_signals(n=N, seed=0):
+    """Known columns: time (s), u, y, r. Printed with repr, so text round-trips exactly."""
+    rng = np.random.default_rng(seed)
+    return {
+        "time": np.arange(n) * DT,
+        "u": rng.normal(size=n),
+        "y": rng.normal(size=n),
+        "r": np.sin(np.arange(n) * 0.3),
+    }
+
+
+def csv_text(signals, *, sep=",", newline="\n", header="plain", decimal=".", trailing=""):
+    names = list(signals)
+    lines = ["# recorded by a test", "# second comment"]
+    if header == "plain":
+        lines.append(sep.join(names) + trailing)
+    elif header == "comment":
+        lines.append("# " + sep.join(names))
+    for row in zip(*signals.values()):
+        cells = [repr(float(v)) for v in row]
+        if decimal != ".":
+            cells = [c.replace(".", decimal) for c in cells]
+        lines.append(sep.join(cells) + trailing)
+    return newline.join(lines) + newline
+
+
+def write(path, text, encoding="utf-8"):
+    path.write_bytes(text.encode(encoding))
+    return path
+
+
+def load_one(path, **kw):
+    kw.setdefault("input", "r - y")
+    kw.setdefault("output", "u")
+    return load_runs(path, **kw)
+
+
+def message(excinfo):
+    return str(excinfo.value)
+
+
+# ---------------------------------------------------------------------------
+# the real recordings
+
+
+def test_cphs_fo_folder_loads_with_ref_minus_state(cphs_dir):
+    # the folder's so files are skipped and listed: their header does not fit their rows
+    with pytest.warns(SkippedFilesWarning) as record:
+        runs = load_runs(cphs_dir / "dp", input="ref - state", output="inp", forcing="dis", skip_bad=True)
+    assert "skipped 10" in str(record[0].message) and str(record[0].message).count("_so_") == 10
+    files = sorted((cphs_dir / "dp").glob("*_fo_*.csv"))
+    assert runs.n_runs == len(files) == 10
+    assert runs.input.shape == (10, 2702)
+    assert abs(runs.dt - 1 / 60) < 1e-12
+    assert runs.names == tuple(p.name for p in files)
+    assert runs.conditions == ("",) * 10
+    reference = np.loadtxt(files[3], delimiter=",", comments="#")
+    np.testing.assert_array_equal(runs.input[3], reference[:, 2] - reference[:, 5])
+    np.testing.assert_array_equal(runs.output[3], reference[:, 3])
+    np.testing.assert_array_equal(runs.forcing[3], reference[:, 4])
+    assert runs.mask.all()
+
+
+def test_cphs_so_files_need_columns(cphs_dir):
+    so = sorted((cphs_dir / "ef").glob("*_so_*.csv"))
+    with pytest.raises(DataError) as excinfo:
+        load_runs(so[0], input="ref - q", output="inp")
+    text = message(excinfo)
+    assert text.startswith(so[0].name + ":")
+    assert "6 names" in text and "7 values" in text and "columns=" in text
+
+
+def test_cphs_so_files_load_with_columns(cphs_dir):
+    columns = ["time", "realtime", "ref", "inp", "dis", "q", "dq"]
+    runs = load_runs(str(cphs_dir / "*" / "*_so_*.csv"), input="ref - q", output="inp", forcing="dis",
+                     columns=columns)
+    files = sorted(cphs_dir.glob("*/*_so_*.csv"))
+    assert runs.input.shape == (20, 2702)
+    assert abs(runs.dt - 1 / 60) < 1e-12
+    assert runs.names == tuple(f"{p.parent.name}/{p.name}" for p in files)
+    for i in (0, 13):
+        reference = np.loadtxt(files[i], delimiter=",", comments="#")
+        np.testing.assert_array_equal(runs.input[i], reference[:, 2] - reference[:, 5])
+        np.testing.assert_array_equal(runs.output[i], reference[:, 3])
+        np.testing.assert_array_equal(runs.forcing[i], reference[:, 4])
+
+
+def test_cphs_comma_string_columns_and_constant_ref(cphs_dir):
+    so = sorted((cphs_dir / "dp").glob("*_so_*.csv"))[0]
+    runs = load_runs(so, input="ref-q", output="dq", columns="time,realtime,ref,inp,dis,q,dq")
+    reference = np.loadtxt(so, delimiter=",", comments="#")
+    np.testing.assert_array_equal(runs.output[0], reference[:, 6])
+    # ref is identically zero in these recordings: as a forcing it carries nothing
+    with pytest.raises(DataError) as excinfo:
+        load_runs(so, input="ref - q", output="inp", forcing="ref", columns="time,realtime,ref,inp,dis,q,dq")
+    assert so.name in message(excinfo) and "forcing 'ref' is constant" in message(excinfo)
+
+
+# ---------------------------------------------------------------------------
+# CSV variants give the values written
+
+
+@pytest.mark.parametrize(
+    "variant",
+    [
+        dict(sep=","),
+        dict(sep=";"),
+        dict(sep="\t"),
+        dict(sep=",", newline="\r\n"),
+        dict(sep=";", newline="\r\n", decimal=","),  # European spreadsheet
+        dict(sep="\t", decimal=","),
+        dict(sep=",", trailing=",,"),  # empty columns from a spreadsheet
+        dict(sep=",", header="comment"),
+        dict(sep=" "),
+        dict(sep=",", newline="\r"),
+    ],
+)
+def test_csv_variants_equal_the_values_written(tmp_path, variant):
+    signals = make_signals()
+    path = write(tmp_path / "run.csv", csv_text(signals, **variant))
+    runs = load_one(path, forcing="r")
+    np.testing.assert_array_equal(runs.input[0], signals["r"] - signals["y"])
+    np.testing.assert_array_equal(runs.output[0], signals["u"])
+    np.testing.assert_array_equal(runs.forcing[0], signals["r"])
+    assert runs.dt == pytest.approx(DT, rel=1e-12)
+    assert runs.names == ("run.csv",)
+
+
+def test_byte_order_mark_and_utf16(tmp_path):
+    signals = make_signals()
+    text = csv_text(signals, sep="\t")
+    a = load_one(write(tmp_path / "bom.csv", "\ufeff" + text))
+    b = load_one(write(tmp_path / "wide.csv", text, encoding="utf-16"))
+    for runs in (a, b):
+        np.testing.assert_array_equal(runs.output[0], signals["u"])
+
+
+def test_explicit_delimiter_and_bad_delimiter(tmp_path):
+    signals = make_signals()
+    path = write(tmp_path / "run.txt", csv_text(signals, sep=";"))
+    runs = load_one(path, delimiter="semicolon")
+    np.testing.assert_array_equal(runs.output[0], signals["u"])
+    with pytest.raises(DataError) as excinfo:
+        load_one(path, delimiter="|")
+    assert "'|'" in message(excinfo) and "semicolon" in message(excinfo)
+
+
+def test_case_insensitive_names_and_plain_t_column(tmp_path):
+    signals = make_signals()
+    signals = {"T": signals["time"], "Stick": signals["u"], "Err": signals["y"]}
+    path = write(tmp_path / "run.csv", csv_text(signals))
+    runs = load_runs(path, input="err", output="stick")
+    np.testing.assert_array_equal(runs.input[0], signals["Err"])
+    assert runs.dt == pytest.approx(DT, rel=1e-12)
+
+
+def test_hyphenated_column_names(tmp_path):
+    signals = make_signals()
+    signals = {"time": signals["time"], "pitch-ref": signals["r"], "pitch": signals["y"], "stick": signals["u"]}
+    path = write(tmp_path / "run.csv", csv_text(signals))
+    runs = load_runs(path, input="pitch-ref - pitch", output="stick", forcing="pitch-ref")
+    np.testing.assert_array_equal(runs.input[0], signals["pitch-ref"] - signals["pitch"])
+    np.testing.assert_array_equal(runs.forcing[0], signals["pitch-ref"])
+
+
+def test_dt_without_time_column(tmp_path):
+    signals = make_signals()
+    del signals["time"]
+    path = write(tmp_path / "run.csv", csv_text(signals))
+    runs = load_one(path, dt=0.05)
+    assert runs.dt == 0.05
+    np.testing.assert_array_equal(runs.output[0], signals["u"])
+
+
+def test_headerless_file_with_columns(tmp_path):
+    signals = make_signals()
+    path = write(tmp_path / "run.csv", csv_text(signals, header="none"))
+    runs = load_one(path, columns=["time", "u", "y", "r"])
+    np.testing.assert_array_equal(runs.input[0], signals["r"] - signals["y"])
+
+
+def test_text_column_is_fine_when_unused(tmp_path):
+    signals = make_signals()
+    lines = ["time,u,y,r,note"] + [",".join(repr(float(v)) for v in row) + ",ok" for row in zip(*signals.values())]
+    runs = load_one(write(tmp_path / "run.csv", "\n".join(lines)))
+    np.testing.assert_array_equal(runs.output[0], signals["u"])
+
+
+# ---------------------------------------------------------------------------
+# NPZ and MATLAB
+
+
+def test_npz_round_trip(tmp_path):
+    signals = make_signals()
+    np.savez(tmp_path / "run.npz", **signals)
+    runs = load_one(tmp_path / "run.npz", forcing="r")
+    np.testing.assert_array_equal(runs.input[0], signals["r"] - signals["y"])
+    np.testing.assert_array_equal(runs.forcing[0], signals["r"])
+    assert runs.dt == pytest.approx(DT, rel=1e-12)
+
+
+def test_npz_scalar_dt_and_column_matrix(tmp_path):
+    signals = make_signals()
+    np.savez(tmp_path / "a.npz", u=signals["u"], y=signals["y"], r=signals["r"], dt=0.01)
+    assert load_one(tmp_path / "a.npz").dt == 0.01
+    matrix = np.column_stack([signals["u"], signals["y"], signals["r"]])
+    np.savez(tmp_path / "b.npz", data=matrix)
+    runs = load_runs(tmp_path / "b.npz", input="data[2] - data[1]", output="data[0]", dt=0.01)
+    np.testing.assert_array_equal(runs.input[0], signals["r"] - signals["y"])
+    runs = load_runs(tmp_path / "b.npz", input="r - y", output="u", dt=0.01, columns=["u", "y", "r"])
+    np.testing.assert_array_equal(runs.output[0], signals["u"])
+
+
+def test_mat_round_trip(tmp_path):
+    signals = make_signals()
+    # MATLAB stores vectors as 1 x n (row) or n x 1 (column); both are squeezed
+    scipy.io.savemat(tmp_path / "run.mat", {"time": signals["time"], "u": signals["u"][:, None],
+                                            "y": signals["y"], "r": signals["r"], "label": "trial 1"})
+    runs = load_one(tmp_path / "run.mat", forcing="r")
+    np.testing.assert_array_equal(runs.input[0], signals["r"] - signals["y"])
+    np.testing.assert_array_equal(runs.output[0], signals["u"])
+    assert runs.dt == pytest.approx(DT, rel=1e-12)
+    with pytest.raises(DataError) as excinfo:
+        load_runs(tmp_path / "run.mat", input="e", output="u")
+    text = message(excinfo)
+    assert text.startswith("run.mat:") and "'e'" in text and "time, u, y, r" in text and "label" in text
+
+
+def test_mat_matrix_with_columns(tmp_path):
+    signals = make_signals()
+    matrix = np.column_stack(list(signals.values()))  # [samples, 4]
+    scipy.io.savemat(tmp_path / "run.mat", {"data": matrix})
+    runs = load_one(tmp_path / "run.mat", columns="time,u,y,r")
+    np.testing.assert_array_equal(runs.input[0], signals["r"] - signals["y"])
+    assert runs.dt == pytest.approx(DT, rel=1e-12)
+
+
+def test_mixed_folder_is_sorted_and_manifest_is_not_a_run(tmp_path):
+    signals = make_signals()
+    write(tmp_path / "b.csv", csv_text(signals))
+    np.savez(tmp_path / "c.npz", **signals)
+    scipy.io.savemat(tmp_path / "a.mat", signals)
+    write(tmp_path / "README.md", "notes, not data")
+    write(tmp_path / "runs.csv", "file,condition\na.mat,level\nb.csv,3g\nc.npz,3g\n")
+    runs = load_one(tmp_path)
+    assert runs.names == ("a.mat", "b.csv", "c.npz")
+    assert runs.conditions == ("level", "3g", "3g")
+    for i in range(3):
+        np.testing.assert_array_equal(runs.output[i], signals["u"])
+
+
+# ---------------------------------------------------------------------------
+# manifest
+
+
+def test_manifest_given_explicitly_with_relative_paths(tmp_path):
+    signals = make_signals()
+    (tmp_path / "data").mkdir()
+    write(tmp_path / "data" / "one.csv", csv_text(signals))
+    write(tmp_path / "data" / "two.csv", csv_text(make_signals(seed=1)))
+    manifest = write(tmp_path / "conditions.csv", "# manifest\nfile;condition;pilot\ndata/two.csv;level;A\n"
+                                                  "data/one.csv;3g;B\n")
+    runs = load_one(tmp_path / "data", manifest=manifest)
+    assert runs.names == ("one.csv", "two.csv")
+    assert runs.conditions == ("3g", "level")
+
+
+def test_one_manifest_for_several_folders(tmp_path):
+    for folder, seed in (("pilot_a", 1), ("pilot_b", 2)):
+        (tmp_path / folder).mkdir()
+        write(tmp_path / folder / "run1.csv", csv_text(make_signals(seed=seed)))
+    manifest = write(tmp_path / "runs.csv", "file,condition\npilot_a/run1.csv,3g\npilot_b/run1.csv,level\n")
+    runs = load_one(tmp_path / "pilot_b", manifest=manifest)
+    assert runs.names == ("run1.csv",) and runs.conditions == ("level",)
+    write(tmp_path / "pilot_b" / "notes.txt", "listed by mistake")
+    write(manifest, "file,condition\npilot_b/run1.csv,level\npilot_b/notes.txt,level\n")
+    with pytest.raises(DataError) as excinfo:
+        load_one(tmp_path / "pilot_b", manifest=manifest)
+    assert message(excinfo).startswith("pilot_b/notes.txt:") and "not loaded" in message(excinfo)
+
+
+def test_run_missing_from_manifest(tmp_path):
+    signals = make_signals()
+    write(tmp_path / "one.csv", csv_text(signals))
+    write(tmp_path / "two.csv", csv_text(signals))
+    write(tmp_path / "runs.csv", "file,condition\none.csv,3g\n")
+    with pytest.raises(DataError) as excinfo:
+        load_one(tmp_path)
+    text = message(excinfo)
+    assert text.startswith("two.csv:") and "not listed in the manifest" in text and "runs.csv" in text
+
+
+def test_manifest_entry_without_file(tmp_path):
+    write(tmp_path / "one.csv", csv_text(make_signals()))
+    write(tmp_path / "runs.csv", "file,condition\none.csv,3g\nghost.csv,level\n")
+    with pytest.raises(DataError) as excinfo:
+        load_one(tmp_path)
+    text = message(excinfo)
+    assert text.startswith("ghost.csv:") and "does not exist" in text and "line 3" in text
+
+
+def test_manifest_needs_file_and_condition_columns(tmp_path):
+    write(tmp_path / "one.csv", csv_text(make_signals()))
+    write(tmp_path / "runs.csv", "name,label\none.csv,3g\n")
+    with pytest.raises(DataError) as excinfo:
+        load_one(tmp_path)
+    assert "runs.csv" in message(excinfo) and "'file' and 'condition'" in message(excinfo)
+
+
+def test_glob_uses_the_matched_manifest(tmp_path):
+    write(tmp_path / "one.csv", csv_text(make_signals(seed=1)))
+    write(tmp_path / "two.csv", csv_text(make_signals(seed=2)))
+    write(tmp_path / "runs.csv", "file,condition\r\none.csv,level\r\ntwo.csv,3g\r\n")
+    runs = load_one(str(tmp_path / "*.csv"))
+    assert runs.names == ("one.csv", "two.csv") and runs.conditions == ("level", "3g")
+    np.testing.assert_array_equal(runs.output[1], make_signals(seed=2)["u"])
+
+
+# ---------------------------------------------------------------------------
+# unequal lengths
+
+
+def test_unequal_lengths_are_padded_and_masked(tmp_path):
+    long, short = make_signals(n=80, seed=1), make_signals(n=40, seed=2)
+    write(tmp_path / "a_long.csv", csv_text(long))
+    write(tmp_path / "b_short.csv", csv_text(short))
+    runs = load_one(tmp_path, forcing="r")
+    assert runs.input.shape == (2, 80)
+    np.testing.assert_array_equal(runs.lengths, [80, 40])
+    np.testing.assert_array_equal(runs.mask[1], np.arange(80) < 40)
+    np.testing.assert_array_equal(runs.output[1, :40], short["u"])
+    np.testing.assert_array_equal(runs.output[1, 40:], np.full(40, short["u"][-1]))
+    np.testing.assert_array_equal(runs.output[0], long["u"])
+    alone = runs.select(1)
+    np.testing.assert_array_equal(alone.input[0], short["r"] - short["y"])
+
+
+def test_list_keeps_order_and_names_relative(tmp_path):
+    (tmp_path / "p1").mkdir()
+    (tmp_path / "p2").mkdir()
+    a = write(tmp_path / "p1" / "x.csv", csv_text(make_signals(seed=1)))
+    b = write(tmp_path / "p2" / "x.csv", csv_text(make_signals(seed=2)))
+    runs = load_one([b, str(a)])
+    assert runs.names == ("p2/x.csv", "p1/x.csv")
+    np.testing.assert_array_equal(runs.output[0], make_signals(seed=2)["u"])
+
+
+# ---------------------------------------------------------------------------
+# bad input: one message naming the file and the column
+
+
+def bad_csv(tmp_path, name="bad.csv", **changes):
+    signals = make_signals()
+    for column, (index, value) in changes.items():
+        signals[column] = signals[column].copy()
+        signals[column][index] = value
+    return write(tmp_path / name, csv_text(signals))
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(DataError) as excinfo:
+        load_one(tmp_path / "nope.csv")
+    assert "nope.csv" in message(excinfo) and "not found" in message(excinfo)
+    good = write(tmp_path / "good.csv", csv_text(make_signals()))
+    with pytest.raises(DataError) as excinfo:
+        load_one([good, tmp_path / "gone.csv"])
+    assert "gone.csv" in message(excinfo) and "not found" in message(excinfo)
+
+
+def test_unknown_column_lists_available(tmp_path):
+    path = write(tmp_path / "run.csv", csv_text(make_signals()))
+    with pytest.raises(DataError) as excinfo:
+        load_runs(path, input="ref - y", output="u")
+    text = message(excinfo)
+    assert text.startswith("run.csv:") and "no column 'ref'" in text and "input 'ref - y'" in text
+    assert "available columns: time, u, y, r" in text
+
+
+@pytest.mark.parametrize("value, kind", [(np.nan, "NaN"), (np.inf, "inf"), (-np.inf, "inf")])
+def test_non_finite_sample(tmp_path, value, kind):
+    path = bad_csv(tmp_path, y=(17, value))
+    with pytest.raises(DataError) as excinfo:
+        load_one(path)
+    text = message(excinfo)
+    # 2 comment lines + header: sample 17 is on line 21
+    assert text.startswith("bad.csv:") and f"column 'y'" in text and f"is {kind} at sample 17 (line 21)" in text
+
+
+def test_empty_and_text_cells(tmp_path):
+    signals = make_signals()
+    lines = csv_text(signals).splitlines()
+    lines[3 + 5] = lines[3 + 5].replace(repr(float(signals["u"][5])), "")
+    path = write(tmp_path / "empty.csv", "\n".join(lines))
+    with pytest.raises(DataError) as excinfo:
+        load_one(path)
+    assert "empty.csv" in message(excinfo) and "column 'u'" in message(excinfo) and "sample 5 (line 9)" in message(excinfo)
+    lines = csv_text(signals).splitlines()
+    lines[3 + 7] = lines[3 + 7].replace(repr(float(signals["u"][7])), "n/a")
+    path = write(tmp_path / "text.csv", "\n".join(lines))
+    with pytest.raises(DataError) as excinfo:
+        load_one(path)
+    assert "text.csv" in message(excinfo) and "'n/a'" in message(excinfo) and "not a number" in message(excinfo)
+
+
+def test_non_uniform_time_names_worst_sample(tmp_path):
+    signals = make_signals()
+    signals["time"][30:] += DT  # a lost sample: the step into sample 30 is 2 dt
+    path = write(tmp_path / "gap.csv", csv_text(signals))
+    with pytest.raises(DataError) as excinfo:
+        load_one(path)
+    text = message(excinfo)
+    assert text.startswith("gap.csv:") and "column 'time'" in text and "not uniform" in text
+    # 2 comment lines + header: sample 30 is on line 34; its step 2 dt against the mean step 64/63 dt
+    # (64 steps of time in 63 intervals) is 2*63/64 - 1 = 96.875 % too long
+    assert "step to sample 30 (line 34) is 0.04 s" in text and "96.9 %" in text
+    assert f"mean step {DT * 64 / 63:.9g} s" in text
+    assert "rounded" not in text  # 2-decimal rounding cannot explain a whole lost sample
+
+
+def test_non_increasing_time(tmp_path):
+    path = bad_csv(tmp_path, time=(30, 28 * DT))
+    with pytest.raises(DataError) as excinfo:
+        load_one(path)
+    text = message(excinfo)
+    assert "bad.csv" in text and "does not increase at sample 30" in text
+
+
+def test_rounded_time_is_reported_and_accepted_with_dt(tmp_path):
+    signals = make_signals()
+    signals["time"] = np.arange(N) / 60  # 60 Hz, then rounded by a spreadsheet to 3 decimals
+    lines = ["time,u,y,r"] + [f"{t:.3f}," + ",".join(repr(float(v)) for v in (u, y, r))
+                              for t, u, y, r in zip(*signals.values())]
+    path = write(tmp_path / "resaved.csv", "\r\n".join(lines))
+    with pytest.raises(DataError) as excinfo:
+        load_one(path)
+    text = message(excinfo)
+    assert text.startswith("resaved.csv:") and "not uniform" in text and "rounded to 3 decimal" in text
+    runs = load_one(path, dt=1 / 60)
+    assert runs.dt == 1 / 60
+    np.testing.assert_array_equal(runs.output[0], signals["u"])
+    with pytest.raises(DataError) as excinfo:
+        load_one(path, dt=1 / 50)
+    assert "resaved.csv" in message(excinfo) and "dt=0.02" in message(excinfo)
+
+
+def test_rounding_that_stalls_time_is_reported(tmp_path):
+    signals = make_signals()
+    signals["time"] = np.arange(N) * 0.004  # 250 Hz written with 2 decimals: repeated time values
+    lines = ["time;u;y;r"] + [f"{t:.2f};" + ";".join(repr(float(v)) for v in (u, y, r))
+                              for t, u, y, r in zip(*signals.values())]
+    path = write(tmp_path / "coarse.csv", "\n".join(lines))
+    with pytest.raises(DataError) as excinfo:
+        load_one(path)
+    text = message(excinfo)
+    # 0.000 -> 0.00 and 0.004 -> 0.00: sample 1 (line 3, after the header) repeats sample 0
+    assert text.startswith("coarse.csv:") and "does not increase at sample 1 (line 3)" in text
+    assert "rounded to 2 decimal" in text
+    assert load_one(path, dt=0.004).dt == 0.004
+
+
+def test_time_column_and_dt_must_agree(tmp_path):
+    path = write(tmp_path / "run.csv", csv_text(make_signals()))
+    with pytest.raises(DataError) as excinfo:
+        load_one(path, dt=0.021)
+    assert "run.csv" in message(excinfo) and "'time'" in message(excinfo) and "dt=0.021" in message(excinfo)
+    assert load_one(path, dt=DT).dt == DT
+
+
+def test_no_time_column_and_no_dt(tmp_path):
+    signals = make_signals()
+    del signals["time"]
+    path = write(tmp_path / "run.csv", csv_text(signals))
+    with pytest.raises(DataError) as excinfo:
+        load_one(path)
+    assert message(excinfo).startswith("run.csv:") and "no time column" in message(excinfo) and "dt=" in message(excinfo)
+
+
+def test_runs_with_different_dt(tmp_path):
+    write(tmp_path / "a.csv", csv_text(make_signals()))
+    write(tmp_path / "b.csv", csv_text(make_signals()))
+    slow = make_signals()
+    slow["time"] = slow["time"] * 2
+    write(tmp_path / "c.csv", csv_text(slow))
+    with pytest.raises(DataError) as excinfo:
+        load_one(tmp_path)
+    text = message(excinfo)
+    assert text.startswith("c.csv:") and "0.04" in text and "0.02" in text and "a.csv" in text
+
+
+@pytest.mark.parametrize("role", ["input", "output", "forcing"])
+def test_constant_signal(tmp_path, role):
+    signals = make_signals()
+    signals["flat"] = np.full(N, 2.5)
+    path = write(tmp_path / "run.csv", csv_text(signals))
+    kw = dict(input="r - y", output="u", forcing="r")
+    kw[role] = "flat"
+    with pytest.raises(DataError) as excinfo:
+        load_runs(path, **kw)
+    assert message(excinfo).startswith("run.csv:") and f"{role} 'flat' is constant" in message(excinfo)
+    assert "2.5" in message(excinfo)
+
+
+def test_too_few_samples(tmp_path):
+    path = write(tmp_path / "short.csv", csv_text(make_signals(n=MIN_SAMPLES - 1)))
+    with pytest.raises(DataError) as excinfo:
+        load_one(path)
+    assert message(excinfo).startswith("short.csv:") and f"{MIN_SAMPLES - 1} samples" in message(excinfo)
+    assert len(load_one(write(tmp_path / "ok.csv", csv_text(make_signals(n=MIN_SAMPLES))))) == 1
+
+
+def test_header_with_fewer_names_than_values(tmp_path):
+    signals = make_signals()
+    text = csv_text(signals).replace("time,u,y,r\n", "time,u,y\n")
+    path = write(tmp_path / "short_header.csv", text)
+    with pytest.raises(DataError) as excinfo:
+        load_runs(path, input="y", output="u")
+    text = message(excinfo)
+    assert text.startswith("short_header.csv:") and "3 names" in text and "4 values" in text and "columns=" in text
+
+
+def test_column_with_values_but_no_name(tmp_path):
+    signals = make_signals()
+    text = csv_text(signals).replace("time,u,y,r\n", "time,,y,r\n")
+    path = write(tmp_path / "blank_name.csv", text)
+    with pytest.raises(DataError) as excinfo:
+        load_runs(path, input="y", output="r")
+    assert "blank_name.csv" in message(excinfo) and "column 2 has values but no name" in message(excinfo)
+    runs = load_runs(path, input="y", output="u", columns=["time", "u", "y", "r"])
+    np.testing.assert_array_equal(runs.output[0], signals["u"])
+
+
+def test_stray_value_in_one_row_names_its_line(tmp_path):
+    lines = csv_text(make_signals()).splitlines()
+    lines[3 + 40] += ",7.0"
+    path = write(tmp_path / "stray.csv", "\n".join(lines))
+    with pytest.raises(DataError) as excinfo:
+        load_one(path)
+    text = message(excinfo)
+    assert text.startswith("stray.csv:") and "4 names" in text and "5 values (line 44)" in text
+
+
+def test_duplicate_column_name_is_ambiguous_when_used(tmp_path):
+    signals = make_signals()
+    text = csv_text(signals).replace("time,u,y,r\n", "time,u,y,u\n")
+    path = write(tmp_path / "dupe.csv", text)
+    runs = load_runs(path, input="y", output="time")  # the duplicated name is not used: fine
+    np.testing.assert_array_equal(runs.input[0], signals["y"])
+    with pytest.raises(DataError) as excinfo:
+        load_runs(path, input="y", output="u")
+    assert "dupe.csv" in message(excinfo) and "'u'" in message(excinfo) and "ambiguous" in message(excinfo)
+
+
+def test_no_header_needs_columns(tmp_path):
+    path = write(tmp_path / "bare.csv", csv_text(make_signals(), header="none"))
+    with pytest.raises(DataError) as excinfo:
+        load_one(path)
+    assert "bare.csv" in message(excinfo) and "no header" in message(excinfo) and "4 names" in message(excinfo)
+    with pytest.raises(DataError) as excinfo:
+        load_one(path, columns=["time", "u", "y"])
+    assert "columns= gives 3 names" in message(excinfo) and "4 values" in message(excinfo)
+
+
+def test_empty_folder_and_glob(tmp_path):
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(DataError) as excinfo:
+        load_one(tmp_path / "empty")
+    assert "no .csv" in message(excinfo)
+    with pytest.raises(DataError) as excinfo:
+        load_one(str(tmp_path / "*.npz"))
+    assert "no .csv" in message(excinfo) and "*.npz" in message(excinfo)
+
+
+def test_spreadsheet_file_in_folder_is_reported(tmp_path):
+    write(tmp_path / "a.csv", csv_text(make_signals()))
+    write(tmp_path / "b.xlsx", "not really")
+    with pytest.raises(DataError) as excinfo:
+        load_one(tmp_path)
+    assert message(excinfo).startswith("b.xlsx:") and "export" in message(excinfo)
+
+
+# ---------------------------------------------------------------------------
+# skip_bad
+
+
+def test_skip_bad_lists_every_skipped_file(tmp_path):
+    good = make_signals()
+    write(tmp_path / "a_good.csv", csv_text(good))
+    bad_csv(tmp_path, name="b_nan.csv", y=(3, np.nan))
+    write(tmp_path / "c_short.csv", csv_text(make_signals(n=5)))
+    with pytest.raises(DataError) as excinfo:
+        load_one(tmp_path)
+    assert message(excinfo).startswith("b_nan.csv:") and "1 more bad file(s): c_short.csv" in message(excinfo)
+
+    with pytest.warns(SkippedFilesWarning) as record:
+        runs = load_one(tmp_path, skip_bad=True)
+    assert runs.names == ("a_good.csv",)
+    np.testing.assert_array_equal(runs.output[0], good["u"])
+    text = str(record[0].message)
+    assert "skipped 2" in text and "b_nan.csv: column 'y'" in text and "c_short.csv: has 5 samples" in text
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        runs, skipped = load_runs_report(tmp_path, input="r - y", output="u", skip_bad=True)
+    assert [s.file for s in skipped] == ["b_nan.csv", "c_short.csv"]
+    assert isinstance(skipped[0], SkippedFile) and "NaN at sample 3" in skipped[0].reason
+    assert runs.n_runs == 1
+
+
+def test_skip_bad_with_nothing_left(tmp_path):
+    bad_csv(tmp_path, name="only.csv", u=(0, np.inf))
+    with pytest.raises(DataError) as excinfo:
+        load_one(tmp_path, skip_bad=True)
+    assert "no usable runs" in message(excinfo) and "only.csv" in message(excinfo)
