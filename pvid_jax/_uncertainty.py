@@ -1,0 +1,89 @@
+"""Parameter covariances from the residual Jacobian: Cramér-Rao and Morelli's correction.
+
+For a least-squares estimate with residuals r (length M) and Jacobian J = dr/dtheta
+(M x P) at the optimum:
+
+- **Cramér-Rao (white residuals):** Cov = s² (JᵀJ)⁻¹, s² = Σr²/(M - P_total).
+- **Morelli's correction for coloured residuals** (Morelli & Klein, *Aircraft System
+  Identification*, 2006, the estimator of SIDPAC's ``m_colores``):
+
+      Cov = (JᵀJ)⁻¹ [Σ_i Σ_j J_iᵀ R(i - j) J_j] (JᵀJ)⁻¹,
+
+  with R(k) the residual autocorrelation. The double sum is evaluated exactly, for every
+  lag, by FFT (zero-padded to avoid circular wrap). R(k) is the biased estimate
+  (1/M)Σ r_t r_{t+k} tapered by a Bartlett window of ``lags`` lags, so the implied
+  residual spectrum is non-negative and its variance bounded; with white residuals the
+  correction reduces to the Cramér-Rao bound.
+
+All NumPy; one run at a time.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def cramer_rao(jacobian, residual, *, n_linear: int = 0):
+    """s² (JᵀJ)⁻¹ and s², with s² the residual variance on M - P - n_linear dof."""
+    J = np.asarray(jacobian, float)
+    r = np.asarray(residual, float)
+    m, p = J.shape
+    dof = max(m - p - n_linear, 1)
+    variance = float(r @ r) / dof
+    information = J.T @ J
+    return variance * np.linalg.pinv(information, hermitian=True), variance
+
+
+def default_lags(n_samples: int) -> int:
+    """Bartlett window length for the residual autocorrelation: 2·sqrt(N), at least 10."""
+    return int(max(10, round(2.0 * np.sqrt(n_samples))))
+
+
+def morelli(jacobian, residual, *, segments=None, lags: int | None = None, n_linear: int = 0):
+    """Morelli's covariance for coloured residuals (see module doc).
+
+    Args:
+        jacobian: ``[M, P]`` dr/dtheta. residual: ``[M]``.
+        segments: lengths of consecutive independent channels in r (e.g. two measured
+            signals stacked); autocorrelations are taken within each and summed. None: one.
+        lags: Bartlett window length; None: :func:`default_lags` of the segment length.
+        n_linear: linear parameters projected out (for the dof of the variance).
+    """
+    J = np.asarray(jacobian, float)
+    r = np.asarray(residual, float)
+    m, p = J.shape
+    segments = [m] if segments is None else list(segments)
+    information = J.T @ J
+    inverse = np.linalg.pinv(information, hermitian=True)
+    middle = np.zeros((p, p))
+    start = 0
+    dof_scale = m / max(m - p - n_linear, 1)
+    for length in segments:
+        rs = r[start:start + length]
+        Js = J[start:start + length]
+        start += length
+        used = int(np.count_nonzero(rs))  # zero-weighted samples carry r = 0 exactly
+        n_lags = default_lags(max(used, 1)) if lags is None else int(lags)
+        size = int(2 ** np.ceil(np.log2(2 * length)))
+        spectrum_r = np.fft.rfft(rs, size)
+        autocorrelation = np.fft.irfft(np.abs(spectrum_r) ** 2, size) / max(used, 1)
+        k = np.arange(size)
+        lag = np.minimum(k, size - k)
+        window = np.clip(1.0 - lag / n_lags, 0.0, None)
+        tapered_spectrum = np.real(np.fft.rfft(autocorrelation * window * dof_scale, size))
+        spectrum_J = np.fft.rfft(Js, size, axis=0)  # [freqs, P]
+        # Σ_ij J_i R(i-j) J_j = (1/size) Σ_f conj(Ĵ_f) S_f Ĵ_f over the full circle
+        weights = np.full(spectrum_J.shape[0], 2.0)
+        weights[0] = 1.0
+        if size % 2 == 0:
+            weights[-1] = 1.0
+        middle += np.real(np.einsum("f,fa,fb->ab", weights * tapered_spectrum, np.conj(spectrum_J), spectrum_J)) / size
+    return inverse @ middle @ inverse
+
+
+def correlation(covariance):
+    """Correlation matrix of a covariance (NaN where a variance is not positive)."""
+    covariance = np.asarray(covariance, float)
+    sd = np.sqrt(np.clip(np.diag(covariance), 0, None))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return covariance / np.outer(sd, sd)

@@ -1,0 +1,271 @@
+"""Noise models (_noise) and parameter covariances (_uncertainty) against independent oracles.
+
+References: numpy.roots (stability), a hand-written Levinson step-up, scipy.signal.lfilter
+(whitening), numpy least squares and scipy.stats.linregress (Cramér-Rao of a linear
+regression), Monte-Carlo scatter of seeded simulations, a direct O(M^2) evaluation of
+Morelli's double sum, and the long-run variance of an AR(1) process.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.signal
+import scipy.stats
+
+from pvid_jax import _noise, _uncertainty
+
+
+def levinson_step_up(k):
+    """a^(m)_i = a^(m-1)_i + k_m a^(m-1)_{m-i}, a^(m)_m = k_m (textbook recursion)."""
+    a = [1.0]
+    for m, km in enumerate(k, start=1):
+        a = [1.0] + [a[i] + km * a[m - i] for i in range(1, m)] + [km]
+    return np.array(a)
+
+
+# ---------------------------------------------------------------------------------------------
+# step-up / step-down
+# ---------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("order", [1, 2, 3, 5, 8])
+def test_step_up_is_stable_for_any_z(order):
+    rng = np.random.default_rng(order)
+    with jax.enable_x64(True):
+        # z ~ N(0, 1) already puts roots within 1e-5 of the circle; larger z puts several |k| so
+        # close to 1 that the roots are within float64 resolution of it
+        for scale in (0.3, 1.0):
+            for z in scale * rng.standard_normal((20, order)):
+                poly = np.asarray(_noise.step_up(jnp.asarray(z)))
+                assert poly.shape == (order + 1,) and poly[0] == 1.0
+                np.testing.assert_allclose(poly, levinson_step_up(np.tanh(z)), rtol=1e-12, atol=1e-14)
+                assert np.max(np.abs(np.roots(poly))) < 1.0
+
+
+def test_step_up_small_cases():
+    with jax.enable_x64(True):
+        np.testing.assert_array_equal(np.asarray(_noise.step_up(jnp.zeros(3))), [1.0, 0.0, 0.0, 0.0])
+        k1, k2 = 0.5, -0.3
+        poly = np.asarray(_noise.step_up(jnp.arctanh(jnp.array([k1, k2]))))
+    np.testing.assert_allclose(poly, [1.0, k1 + k1 * k2, k2], rtol=1e-14)
+
+
+@pytest.mark.parametrize("order", [1, 2, 4, 7])
+def test_step_down_inverts_step_up(order):
+    rng = np.random.default_rng(10 + order)
+    # a stable polynomial from random roots inside the unit circle (conjugate pairs)
+    n_pairs, n_real = order // 2, order % 2
+    radius = rng.uniform(0.1, 0.97, n_pairs + n_real)
+    angle = rng.uniform(0.0, np.pi, n_pairs)
+    roots = list(radius[:n_pairs] * np.exp(1j * angle)) + list(radius[:n_pairs] * np.exp(-1j * angle))
+    roots += list(radius[n_pairs:] * rng.choice([-1.0, 1.0], n_real))
+    poly = np.real(np.poly(roots))
+    z = _noise.step_down(poly)
+    assert z.shape == (order,) and np.all(np.isfinite(z))
+    with jax.enable_x64(True):
+        np.testing.assert_allclose(np.asarray(_noise.step_up(jnp.asarray(z))), poly, atol=1e-12)
+    z0 = rng.standard_normal(order)
+    with jax.enable_x64(True):
+        np.testing.assert_allclose(_noise.step_down(np.asarray(_noise.step_up(jnp.asarray(z0)))), z0, rtol=1e-9)
+
+
+def test_step_down_of_ar1_and_unstable():
+    np.testing.assert_allclose(_noise.step_down([1.0, -0.9]), [np.arctanh(-0.9)], rtol=1e-15)
+    with pytest.raises(ValueError, match="unit circle"):
+        _noise.step_down([1.0, -1.5])  # root at 1.5
+    with pytest.raises(ValueError, match="unit circle"):
+        _noise.step_down(np.poly([0.5, 1.0]))  # a root on the circle
+
+
+# ---------------------------------------------------------------------------------------------
+# whitening filter
+# ---------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("spec", ["ar:1", "ar:3", "arma:2,1", "arma:1,2", "arma:3,3", "arma:0,2"])
+def test_whiten_equals_lfilter(spec):
+    noise = _noise.parse_noise_model(spec)
+    _, p, q = noise
+    rng = np.random.default_rng(p * 10 + q)
+    z = 0.8 * rng.standard_normal(p + q)
+    x = rng.standard_normal((300, 3))
+    D = levinson_step_up(np.tanh(z[:p]))  # z_noise = [z_D..., z_C...]
+    C = levinson_step_up(np.tanh(z[p:]))
+    with jax.enable_x64(True):
+        C_code, D_code = (np.asarray(a) for a in _noise.polynomials(noise, jnp.asarray(z)))
+        out = np.asarray(_noise.whiten(noise, jnp.asarray(z), jnp.asarray(x)))
+    np.testing.assert_allclose(D_code, D, rtol=1e-12)
+    np.testing.assert_allclose(C_code, C, rtol=1e-12)
+    np.testing.assert_allclose(out, scipy.signal.lfilter(D, C, x, axis=0), rtol=1e-10, atol=1e-12)
+    assert _noise.n_noise_params(noise) == p + q
+
+
+def test_whiten_recovers_the_innovations_of_an_arma_process():
+    noise = ("arma", 2, 2)
+    z = np.array([0.9, -0.4, 0.5, 0.2])
+    D = levinson_step_up(np.tanh(z[:2]))
+    C = levinson_step_up(np.tanh(z[2:]))
+    innovations = np.random.default_rng(5).standard_normal((400, 1))
+    coloured = scipy.signal.lfilter(C, D, innovations, axis=0)  # v = C/D e from rest
+    with jax.enable_x64(True):
+        out = np.asarray(_noise.whiten(noise, jnp.asarray(z), jnp.asarray(coloured)))
+    np.testing.assert_allclose(out, innovations, atol=1e-11)
+
+
+def test_whiten_none_is_identity():
+    x = np.random.default_rng(1).standard_normal((50, 2))
+    np.testing.assert_array_equal(np.asarray(_noise.whiten(("none", 0, 0), jnp.zeros(0), x)), x)
+
+
+def test_whiten_float32():
+    noise = ("arma", 1, 1)
+    z = np.array([0.7, -0.3])
+    x = np.random.default_rng(2).standard_normal((200, 2)).astype(np.float32)
+    out = np.asarray(_noise.whiten(noise, jnp.asarray(z, jnp.float32), jnp.asarray(x)))
+    expected = scipy.signal.lfilter(levinson_step_up(np.tanh(z[:1])), levinson_step_up(np.tanh(z[1:])), x, axis=0)
+    np.testing.assert_allclose(out, expected, atol=2e-5)
+
+
+# ---------------------------------------------------------------------------------------------
+# parsing
+# ---------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("spec, expected", [(None, ("none", 0, 0)), ("none", ("none", 0, 0)),
+                                            ("ar:2", ("ar", 2, 0)), ("arma:2,1", ("arma", 2, 1)),
+                                            ("arma:0,3", ("arma", 0, 3))])
+def test_parse_noise_model(spec, expected):
+    assert _noise.parse_noise_model(spec) == expected
+
+
+@pytest.mark.parametrize("spec", ["ar", "ma:1", "ar:x", "arma:1", "arma:1,2,3", "ar:1.5", "AR:1", ""])
+def test_parse_noise_model_rejects_unknown(spec):
+    with pytest.raises(ValueError, match="Unknown noise_model"):
+        _noise.parse_noise_model(spec)
+
+
+@pytest.mark.parametrize("spec", ["ar:0", "arma:0,0", "ar:-1", "arma:-1,2"])
+def test_parse_noise_model_rejects_bad_orders(spec):
+    with pytest.raises(ValueError, match="orders"):
+        _noise.parse_noise_model(spec)
+
+
+# ---------------------------------------------------------------------------------------------
+# Cramér-Rao and Morelli
+# ---------------------------------------------------------------------------------------------
+
+
+def regression(rng, m, *, phi_x=0.0):
+    """Design [m, 3]: stationary Gaussian regressors, AR(1) with coefficient phi_x (0: white)."""
+    return scipy.signal.lfilter([1.0], [1.0, -phi_x], rng.standard_normal((m + 200, 3)), axis=0)[200:]
+
+
+def ols(X, y):
+    theta = np.linalg.lstsq(X, y, rcond=None)[0]
+    return theta, y - X @ theta
+
+
+def test_cramer_rao_of_a_linear_regression():
+    rng = np.random.default_rng(0)
+    m = 120
+    X = regression(rng, m)
+    y = X @ np.array([1.0, -2.0, 0.5]) + 0.3 * rng.standard_normal(m)
+    _, r = ols(X, y)
+    cov, variance = _uncertainty.cramer_rao(-X, r)  # J = dr/dtheta = -X
+    s2 = r @ r / (m - 3)
+    assert variance == pytest.approx(s2, rel=1e-14)
+    np.testing.assert_allclose(cov, s2 * np.linalg.inv(X.T @ X), rtol=1e-10, atol=1e-16)
+    # extra linear parameters projected out reduce the dof
+    _, variance_lin = _uncertainty.cramer_rao(-X, r, n_linear=2)
+    assert variance_lin == pytest.approx(r @ r / (m - 5), rel=1e-14)
+
+
+def test_cramer_rao_equals_linregress_stderr():
+    rng = np.random.default_rng(1)
+    x = rng.uniform(0, 10, 60)
+    y = 3.0 + 0.7 * x + rng.standard_normal(60)
+    fit = scipy.stats.linregress(x, y)
+    X = np.column_stack([np.ones_like(x), x])
+    r = y - X @ np.array([fit.intercept, fit.slope])
+    cov, _ = _uncertainty.cramer_rao(X, r)  # the sign of J does not matter
+    np.testing.assert_allclose(np.sqrt(np.diag(cov)), [fit.intercept_stderr, fit.stderr], rtol=1e-10)
+
+
+def monte_carlo(noise, m=400, n_rep=400, seed=0, phi_x=0.0):
+    """OLS estimates over seeded replications, and the two std estimates of each."""
+    rng = np.random.default_rng(seed)
+    X = regression(rng, m, phi_x=phi_x)
+    estimates, cr, mo = [], [], []
+    for _ in range(n_rep):
+        theta, r = ols(X, X @ np.array([1.0, -2.0, 0.5]) + noise(rng, m))
+        estimates.append(theta)
+        cr.append(np.sqrt(np.diag(_uncertainty.cramer_rao(-X, r)[0])))
+        mo.append(np.sqrt(np.diag(_uncertainty.morelli(-X, r))))
+    return np.std(estimates, axis=0, ddof=1), np.mean(cr, axis=0), np.mean(mo, axis=0), X
+
+
+def ar1(phi, sigma):
+    def draw(rng, m):
+        e = sigma * rng.standard_normal(m + 200)
+        return scipy.signal.lfilter([1.0], [1.0, -phi], e)[200:]  # stationary after the burn-in
+    return draw
+
+
+def test_white_residuals_cramer_rao_matches_monte_carlo():
+    scatter, cr, mo, X = monte_carlo(lambda rng, m: 0.5 * rng.standard_normal(m))
+    # std of a std from 400 replications is ~3.5 %: 12 % is over 3 sigma
+    np.testing.assert_allclose(cr / scatter, 1.0, atol=0.12)
+    np.testing.assert_allclose(cr, 0.5 * np.sqrt(np.diag(np.linalg.inv(X.T @ X))), rtol=0.03)
+    # with white residuals Morelli's correction reduces to the Cramér-Rao bound (measured within 0.3 %)
+    np.testing.assert_allclose(mo / cr, 1.0, atol=0.05)
+
+
+def test_morelli_corrects_coloured_residuals():
+    phi = 0.8
+    scatter, cr, mo, _ = monte_carlo(ar1(phi, 0.3), seed=1, phi_x=phi)
+    # AR(1) regressors and noise: Var_true / Var_CR = sum_k phi^(2|k|) = (1 + phi^2)/(1 - phi^2),
+    # so CR is low by a factor ~0.47 (measured 0.41-0.55 over seeds 0-4)
+    theory = np.sqrt((1 - phi**2) / (1 + phi**2))
+    assert np.all(np.abs(cr / scatter - theory) < 0.12)
+    # the Bartlett window (40 lags) and the OLS residuals bias Morelli a little low (measured 0.89-0.99)
+    assert np.all((mo / scatter > 0.82) & (mo / scatter < 1.12))
+    assert np.all(mo > 1.6 * cr)
+
+
+def direct_middle(J, r, segments, lags, dof_scale):
+    """Σ_i Σ_j J_iᵀ R(i - j) J_j per segment, R the Bartlett-tapered biased autocorrelation."""
+    p = J.shape[1]
+    middle = np.zeros((p, p))
+    start = 0
+    for length in segments:
+        rs, Js = r[start:start + length], J[start:start + length]
+        start += length
+        R = np.array([rs[:length - k] @ rs[k:] for k in range(length)]) / length
+        R *= np.clip(1.0 - np.arange(length) / lags, 0.0, None) * dof_scale
+        for i in range(length):
+            for j in range(length):
+                middle += R[abs(i - j)] * np.outer(Js[i], Js[j])
+    return middle
+
+
+@pytest.mark.parametrize("segments, lags", [([70], 12), ([40, 30], 8), ([70], 200)])
+def test_morelli_equals_the_direct_double_sum(segments, lags):
+    rng = np.random.default_rng(3)
+    m, p = sum(segments), 3
+    J = rng.standard_normal((m, p))
+    r = scipy.signal.lfilter([1.0], [1.0, -0.6], rng.standard_normal(m))
+    inverse = np.linalg.inv(J.T @ J)
+    expected = inverse @ direct_middle(J, r, segments, lags, m / (m - p)) @ inverse
+    got = _uncertainty.morelli(J, r, segments=segments, lags=lags)
+    np.testing.assert_allclose(got, expected, rtol=1e-10, atol=1e-14)
+
+
+def test_default_lags_and_correlation():
+    assert _uncertainty.default_lags(10000) == 200  # 2 sqrt(N)
+    assert _uncertainty.default_lags(4) == 10  # floor of 10
+    corr = _uncertainty.correlation([[4.0, 2.0], [2.0, 9.0]])
+    np.testing.assert_allclose(corr, [[1.0, 1.0 / 3.0], [1.0 / 3.0, 1.0]], rtol=1e-15)
+    with np.errstate(invalid="ignore"):
+        bad = _uncertainty.correlation([[0.0, 0.0], [0.0, 1.0]])
+    assert np.isnan(bad[0, 0]) and bad[1, 1] == 1.0
