@@ -304,3 +304,15 @@ def test_configuration_errors_name_the_value():
         delay.discretize(A, B, C, D, 0.1, dt=0.0, method="cubic")
     with pytest.raises(ValueError, match="order"):
         delay.pade(0.1, -1)
+
+
+@pytest.mark.parametrize("method", ["zoh", "foh", "cubic"])
+def test_fft_propagation_equals_scan(method):
+    # Invariant: the convolution form of the same recursion gives the same output.
+    A, B, C, D = MODELS["crossover-nm"]
+    u, _ = _random_run(A.shape[0], seed=7)
+    with jax.enable_x64(True):
+        disc = delay.discretize(A, B, C, D, 0.23, dt=DT, method=method)
+        scan = np.asarray(delay.forced_response(disc, u, propagation="scan"))
+        fft = np.asarray(delay.forced_response(disc, u, propagation="fft"))
+    assert np.max(np.abs(fft - scan)) < 1e-11 * np.max(np.abs(scan))
