@@ -1,0 +1,997 @@
+"""The continuous-delay output-error estimator: fit H(s)·e^{-tau s} to sampled runs.
+
+See :func:`fit_oe`. One run and one start is a pure JAX function (simulate, whiten,
+project out the initial state and bias, return residuals); the fit of a batch is
+``jax.vmap`` over starts and over runs of optimistix's Levenberg-Marquardt, compiled once
+per structure (model, hold, noise model, loop) and data shape.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass, field
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+
+from pvid_jax import _noise, _uncertainty
+from pvid_jax._numerics import float64
+from pvid_jax.delay import discretize, forced_response, free_response
+from pvid_jax.models import Model, get_model
+from pvid_jax.runs import DataError, Runs
+
+__all__ = ["FittedModel", "OEFit", "fit_oe"]
+
+_HOLDS = ("zoh", "foh", "cubic")
+_SOLVERS = ("lm", "gauss-newton", "dogleg", "bfgs", "lbfgs", "adam")
+_RESULT_NAMES = tuple(optx.RESULTS._name_to_item)  # successful, max_steps_reached, ...
+
+DEFAULT_DELAY_RANGE = (0.03, 0.6)
+"""s: the default span of the start delays (geometric spacing)."""
+
+LOOP_PADE_ORDER = 6
+"""Padé order of the delay inside a simulated closed loop (``closed_loop=True``)."""
+
+
+# ---------------------------------------------------------------------------------------------
+# static configuration
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Config:
+    """Everything static about a fit: the jit cache key."""
+
+    model: Model
+    hold: str
+    pade_order: int  # > 0: e^{-tau s} by Padé, discretised with zero fractional delay
+    noise: tuple
+    closed_loop: bool
+    forcing_enters: str
+    plant: tuple | None  # ((num...), (den...)) of Yc
+    loop_pade_order: int
+    dt: float
+    ridge: float
+
+    @property
+    def n_model(self) -> int:
+        return self.model.n_params
+
+    @property
+    def n_params(self) -> int:
+        return self.model.n_params + _noise.n_noise_params(self.noise)
+
+    @property
+    def channels(self) -> int:
+        return 2 if (self.closed_loop and self.plant is not None) else 1
+
+
+def _parse_delay(delay) -> tuple[str, int]:
+    if delay in _HOLDS:
+        return delay, 0
+    if isinstance(delay, str) and delay.startswith("pade:"):
+        try:
+            order = int(delay.split(":", 1)[1])
+        except ValueError:
+            order = -1
+        if order >= 1:
+            return "cubic", order
+    raise ValueError(f"Unknown delay: {delay!r}. It needs to be one of {list(_HOLDS)} or 'pade:N' (N >= 1)")
+
+
+# ---------------------------------------------------------------------------------------------
+# state-space helpers (pure JAX)
+# ---------------------------------------------------------------------------------------------
+
+
+@functools.lru_cache(maxsize=None)
+def _pade_sigma(order: int):
+    """Constant, balanced realisation of the Padé approximant Q(σ) ≈ e^{-σ} (σ = tau·s)."""
+    import scipy.linalg
+
+    # D(σ) = Σ c_k σ^k, N(σ) = D(-σ); numpy here, since this may first run inside a trace.
+    c = np.array([math.factorial(2 * order - k) * math.factorial(order)
+                  / (math.factorial(2 * order) * math.factorial(k) * math.factorial(order - k))
+                  for k in range(order + 1)])
+    den = c[::-1] / c[-1]
+    num = (c * (-1.0) ** np.arange(order + 1))[::-1] / c[-1]
+    n = order
+    A = np.zeros((n, n))
+    A[0, :] = -den[1:]
+    A[1:, :-1] = np.eye(n - 1)
+    B = np.zeros(n)
+    B[0] = 1.0
+    direct = num[0]
+    C = (num - direct * den)[1:]
+    _, (scaling, permutation) = scipy.linalg.matrix_balance(A, separate=True, permute=False)
+    T = np.diag(scaling)
+    Ti = np.diag(1.0 / scaling)
+    return Ti @ A @ T, Ti @ B, C @ T, float(direct)
+
+
+def _pade_state_space(tau, order: int):
+    """e^{-tau s} ≈ Q(tau s): A = A_σ/tau, B = B_σ/tau, C = C_σ, D = D_σ (smooth for tau > 0)."""
+    A, B, C, D = _pade_sigma(order)
+    return jnp.asarray(A) / tau, jnp.asarray(B) / tau, jnp.asarray(C), jnp.asarray(D)
+
+
+def _series(first, second):
+    """State space of ``second`` driven by the output of ``first`` (states [first; second])."""
+    A1, B1, C1, D1 = first
+    A2, B2, C2, D2 = second
+    n1, n2 = A1.shape[0], A2.shape[0]
+    A = jnp.zeros((n1 + n2, n1 + n2))
+    A = A.at[:n1, :n1].set(A1).at[n1:, n1:].set(A2).at[n1:, :n1].set(jnp.outer(B2, C1))
+    B = jnp.concatenate([B1, B2 * D1])
+    C = jnp.concatenate([D2 * C1, C2])
+    return A, B, C, D2 * D1
+
+
+def _tf_state_space(num, den):
+    """Controllable canonical form of a proper (num, den) given as Python tuples (constant)."""
+    num = np.asarray(num, float)
+    den = np.asarray(den, float)
+    num, den = num / den[0], den / den[0]
+    n = len(den) - 1
+    num = np.concatenate([np.zeros(n + 1 - len(num)), num])
+    direct = num[0]
+    if n == 0:
+        return jnp.array([[-1.0]]), jnp.zeros(1), jnp.zeros(1), jnp.asarray(direct)
+    A = np.zeros((n, n))
+    A[0, :] = -den[1:]
+    A[1:, :-1] = np.eye(n - 1)
+    B = np.zeros(n)
+    B[0] = 1.0
+    C = (num - direct * den)[1:]
+    return jnp.asarray(A), jnp.asarray(B), jnp.asarray(C), jnp.asarray(direct)
+
+
+def _pilot_state_space(cfg: _Config, params):
+    """The model with its delay as a rational system (Padé) for loop simulation."""
+    model_ss = cfg.model.state_space(params)
+    if not cfg.model.delay:
+        return model_ss
+    return _series(_pade_state_space(cfg.model.delay_of(params), cfg.loop_pade_order), model_ss)
+
+
+def _closed_loop(cfg: _Config, params):
+    """Closed compensatory loop driven by the forcing f: (A, B, C_outputs [ch, n], D_outputs [ch]).
+
+    Without a plant the model is the open loop L = Yp·Yc: e = f - y, y = L e; output y.
+    With a plant Yc the model is Yp: u = Yp e, y = Yc (u + f_p), e = f_e - y, with
+    f_e = f (``forcing_enters="error"``) or f_p = f (``"plant-input"``); outputs (u, e).
+    """
+    Ap, Bp, Cp, Dp = _pilot_state_space(cfg, params)
+    if cfg.plant is None:
+        Ac, Bc, Cc, Dc = jnp.zeros((0, 0)), jnp.zeros(0), jnp.zeros(0), jnp.ones(())
+    else:
+        Ac, Bc, Cc, Dc = _tf_state_space(*cfg.plant)
+    n_p, n_c = Ap.shape[0], Ac.shape[0]
+    at_error = 1.0 if cfg.forcing_enters == "error" else 0.0
+    at_plant = 1.0 - at_error
+    # Signals as rows over [x_p, x_c, f]: e = at_error f - y, y = Cc x_c + Dc (u + at_plant f),
+    # u = Cp x_p + Dp e  =>  e (1 + Dc Dp) = at_error f - Cc x_c - Dc Cp x_p - Dc at_plant f.
+    loop = 1.0 / (1.0 + Dc * Dp)
+    e_x = jnp.concatenate([-Dc * Cp, -Cc]) * loop
+    e_f = (at_error - Dc * at_plant) * loop
+    u_x = jnp.concatenate([Cp, jnp.zeros(n_c)]) + Dp * e_x
+    u_f = Dp * e_f
+    v_x, v_f = u_x, u_f + at_plant  # plant input
+    y_x = jnp.concatenate([jnp.zeros(n_p), Cc]) + Dc * v_x
+    y_f = Dc * v_f
+    n = n_p + n_c
+    A = jnp.zeros((n, n))
+    A = A.at[:n_p, :n_p].set(Ap).at[n_p:, n_p:].set(Ac)
+    A = A.at[:n_p, :].add(jnp.outer(Bp, e_x)).at[n_p:, :].add(jnp.outer(Bc, v_x))
+    B = jnp.concatenate([Bp * e_f, Bc * v_f])
+    if cfg.plant is None:
+        return A, B, y_x[None], jnp.reshape(y_f, (1,))
+    return A, B, jnp.stack([u_x, e_x]), jnp.stack([u_f, e_f])
+
+
+# ---------------------------------------------------------------------------------------------
+# one run, one start: residuals (pure)
+# ---------------------------------------------------------------------------------------------
+
+
+def _evaluate(z, data, cfg: _Config):
+    """Prediction errors of one run for unconstrained parameters z.
+
+    data: dict with ``u`` (input) ``[N]``, ``y`` measured outputs ``[channels, N]``,
+    ``f`` (forcing) ``[N]``, ``weight`` ``[N]`` (0 on padded / burn-in samples), ``scale``
+    ``[channels]`` (rms of each measured output).
+
+    Returns dict: residual ``[channels·N]`` (whitened, weighted, scaled, initial state and
+    bias projected out), simulation error ``[channels, N]`` (data units, unwhitened),
+    beta (x0 then one bias per channel).
+    """
+    model = cfg.model
+    params = model.to_physical(z[: cfg.n_model])
+    z_noise = z[cfg.n_model:]
+    n_samples = data["weight"].shape[0]
+    if cfg.closed_loop:
+        A, B, C_out, D_out = _closed_loop(cfg, params)
+        drive, tau = data["f"], 0.0
+    else:
+        A, B, C, D = model.state_space(params)
+        tau = model.delay_of(params)
+        if cfg.pade_order:
+            A, B, C, D = _series(_pade_state_space(tau, cfg.pade_order), (A, B, C, D))
+            tau = 0.0
+        C_out, D_out = C[None], jnp.reshape(D, (1,))
+        drive = data["u"]
+    unit = discretize(A, B, C_out[0], 1.0, tau, dt=cfg.dt, method=cfg.hold)
+    channels = C_out.shape[0]
+    targets, bases = [], []
+    for c in range(channels):
+        disc = unit._replace(C=C_out[c], D_taps=D_out[c] * unit.D_taps)
+        forced = forced_response(disc, drive, propagation="fft")
+        free = free_response(disc, n_samples)
+        bias = jnp.zeros((n_samples, channels)).at[:, c].set(1.0)
+        targets.append(data["y"][c] - forced)
+        bases.append(jnp.concatenate([free, bias], axis=1))
+    weight = data["weight"]
+    whitened_targets, whitened_bases = [], []
+    for c in range(channels):
+        stacked = jnp.concatenate([targets[c][:, None], bases[c]], axis=1) / data["scale"][c]
+        filtered = _noise.whiten(cfg.noise, z_noise, stacked) * weight[:, None]
+        whitened_targets.append(filtered[:, 0])
+        whitened_bases.append(filtered[:, 1:])
+    t = jnp.concatenate(whitened_targets)
+    Phi = jnp.concatenate(whitened_bases, axis=0)
+    # Variable projection with column equilibration and a tiny ridge: an integrator state and
+    # a bias are (nearly) collinear, the ridge picks the smallest-norm split between them.
+    gram = Phi.T @ Phi
+    column = jnp.sqrt(jnp.diag(gram)) + 1e-300
+    normalised = gram / jnp.outer(column, column) + cfg.ridge * jnp.eye(gram.shape[0])
+    beta = jnp.linalg.solve(normalised, (Phi.T @ t) / column) / column
+    residual = t - Phi @ beta
+    simulation_error = jnp.stack([targets[c] - bases[c] @ beta for c in range(channels)])
+    return {"residual": residual, "simulation_error": simulation_error, "beta": beta}
+
+
+def _residual(z, data, cfg):
+    return _evaluate(z, data, cfg)["residual"]
+
+
+# ---------------------------------------------------------------------------------------------
+# batched solves (compiled once per structure and shape)
+# ---------------------------------------------------------------------------------------------
+
+
+def _make_solver(solver: str, rtol: float, atol: float):
+    if solver == "lm":
+        return optx.LevenbergMarquardt(rtol=rtol, atol=atol)
+    if solver == "gauss-newton":
+        return optx.GaussNewton(rtol=rtol, atol=atol)
+    if solver == "dogleg":
+        return optx.Dogleg(rtol=rtol, atol=atol)
+    if solver == "bfgs":
+        return optx.BFGS(rtol=rtol, atol=atol)
+    if solver == "lbfgs":
+        return optx.LBFGS(rtol=rtol, atol=atol)
+    if solver == "adam":
+        import optax
+
+        return optx.OptaxMinimiser(optax.adam(1e-2), rtol=rtol, atol=atol)
+    raise ValueError(f"Unknown solver: {solver!r}. It needs to be one of {list(_SOLVERS)}")
+
+
+def _result_code(result):
+    code = jnp.zeros((), jnp.int32)
+    for index, name in enumerate(_RESULT_NAMES):
+        code = jnp.where(result == getattr(optx.RESULTS, name), index, code)
+    return code
+
+
+def _solve_one(z0, data, cfg, solver, max_steps, rtol, atol):
+    fn = lambda z, args: _residual(z, args, cfg)
+    sol = optx.least_squares(fn, _make_solver(solver, rtol, atol), z0, args=data, max_steps=max_steps,
+                             throw=False, options={"jac": "fwd"})
+    z = sol.value
+    residual = fn(z, data)
+    cost = jnp.sum(residual**2)
+    return z, cost, _result_code(sol.result), sol.stats["num_steps"]
+
+
+LANE_CHUNK = 32
+"""Runs x starts solved together in one vmapped group; groups run one after another
+(lax.map). Bounds memory, and lets a group stop when its own lanes have converged."""
+
+
+@functools.partial(jax.jit, static_argnames=("cfg", "solver", "max_steps", "rtol", "atol"))
+def _solve_batch(z0, data, *, cfg, solver, max_steps, rtol, atol):
+    """z0 ``[runs, starts, P]``, data leaves ``[runs, ...]`` -> per run and start results."""
+    runs, starts = z0.shape[:2]
+    one = functools.partial(_solve_one, cfg=cfg, solver=solver, max_steps=max_steps, rtol=rtol, atol=atol)
+    lanes = (jnp.reshape(z0, (runs * starts, -1)),
+             jax.tree.map(lambda v: jnp.repeat(v, starts, axis=0), data))
+    out = jax.lax.map(lambda lane: one(*lane), lanes, batch_size=LANE_CHUNK)
+    return jax.tree.map(lambda v: jnp.reshape(v, (runs, starts) + v.shape[1:]), out)
+
+
+@functools.partial(jax.jit, static_argnames=("cfg",))
+def _diagnose_batch(z, data, *, cfg):
+    """Residuals, simulation errors, linear parameters and the Jacobian dr/dz at z ``[runs, P]``."""
+
+    def one(lane):
+        z1, d1 = lane
+        out = _evaluate(z1, d1, cfg)
+        jacobian = jax.jacfwd(lambda zz: _residual(zz, d1, cfg))(z1)
+        return out["residual"], out["simulation_error"], out["beta"], jacobian
+
+    return jax.lax.map(one, (z, data), batch_size=LANE_CHUNK)
+
+
+# ---------------------------------------------------------------------------------------------
+# initial estimate: ARX -> frequency response -> model parameters at each start delay
+# ---------------------------------------------------------------------------------------------
+
+
+def _plant_response(plant, omega):
+    if plant is None:
+        return np.ones_like(np.asarray(omega, float), dtype=complex)
+    num, den = plant
+    s = 1j * np.asarray(omega, float)
+    return np.polyval(num, s) / np.polyval(den, s)
+
+
+def _plant_phase(plant, omega):
+    """Continuous phase (rad) of the plant along omega > 0: the sum of root-factor angles."""
+    omega = np.asarray(omega, float)
+    if plant is None:
+        return np.zeros_like(omega)
+    num, den = (np.trim_zeros(np.asarray(p, float), "f") for p in plant)
+
+    def angles(roots):
+        total = np.zeros_like(omega)
+        for r in roots:
+            if abs(r.real) < 1e-12 * max(1.0, abs(r)):
+                total += np.where(omega > r.imag, np.pi / 2, -np.pi / 2)
+            elif r.real < 0:
+                total += np.arctan2(omega - r.imag, -r.real)
+            else:
+                total += np.pi + np.arctan2(-(omega - r.imag), r.real)
+        return total
+
+    gain = num[0] / den[0]
+    base = 0.0 if gain > 0 else np.pi
+    return base + angles(np.roots(num)) - angles(np.roots(den))
+
+
+def _band_weights(runs: Runs, grid):
+    """Per run, the input's share of power in log bins around each grid frequency, sqrt, floored."""
+    n = runs.n_samples
+    weights = np.zeros((runs.n_runs, grid.size))
+    ratio = np.sqrt(grid[1] / grid[0])
+    edges_low, edges_high = grid / ratio, grid * ratio
+    for i in range(runs.n_runs):
+        length = int(runs.lengths[i])
+        x = runs.input[i, :length] - np.mean(runs.input[i, :length])
+        power = np.abs(np.fft.rfft(x)) ** 2
+        freq = 2 * np.pi * np.fft.rfftfreq(length, runs.dt)
+        binned = np.array([power[(freq >= lo) & (freq < hi)].sum() for lo, hi in zip(edges_low, edges_high)])
+        binned = binned / max(binned.max(), 1e-300)
+        weights[i] = np.sqrt(np.maximum(binned, 1e-2))
+    return weights
+
+
+def _arx_shape_guess(arx, i, crossover, dt):
+    """Natural frequency (rad/s) of the ARX model's least-damped complex pole pair above crossover."""
+    a = np.asarray(arx.a[i], float)
+    poles_z = np.roots(np.concatenate([[1.0], -a])) if a.size else np.array([])
+    nyquist = np.pi / dt
+    fallback = min(5.0 * crossover, 0.5 * nyquist)
+    best = None
+    for p in poles_z:
+        if abs(p.imag) < 1e-9 or abs(p) <= 0:
+            continue
+        s = np.log(p) / dt
+        wn = abs(s)
+        zeta = -s.real / wn
+        if 1.5 * crossover <= wn <= 0.9 * nyquist and 0.0 < zeta < 0.9:
+            if best is None or zeta < best[1]:
+                best = (wn, zeta)
+    return fallback if best is None else best[0]
+
+
+def _freq_residual(z_free, args, model, tau_index):
+    z0, grid, log_target, weights = args
+    z = jnp.concatenate([z_free[:tau_index], z0[tau_index:tau_index + 1], z_free[tau_index:]]) \
+        if tau_index is not None else z_free
+    params = model.to_physical(z)
+    response = model.frequency_response(params, grid)
+    magnitude = jnp.log(jnp.abs(response))
+    phase = model.phase(params, grid)
+    return jnp.concatenate([weights * (magnitude - log_target[0]), weights * (phase - log_target[1])])
+
+
+@functools.partial(jax.jit, static_argnames=("model", "tau_index", "max_steps"))
+def _freq_fit_batch(z0, grid, log_target, weights, *, model, tau_index, max_steps):
+    """Frequency-domain fit of the model (delay fixed) to a target response, per run and start."""
+
+    def one(z_start, target, weight):
+        free = z_start if tau_index is None else jnp.concatenate([z_start[:tau_index], z_start[tau_index + 1:]])
+        fn = lambda zf, args: _freq_residual(zf, args, model, tau_index)
+        args = (z_start, grid, target, weight)
+        sol = optx.least_squares(fn, optx.LevenbergMarquardt(rtol=1e-6, atol=1e-8), free, args=args,
+                                 max_steps=max_steps, throw=False)
+        start_cost = jnp.sum(fn(free, args) ** 2)
+        cost = jnp.sum(fn(sol.value, args) ** 2)
+        better = jnp.isfinite(cost) & (cost < start_cost) & jnp.all(jnp.isfinite(sol.value))
+        chosen = jnp.where(better, sol.value, free)
+        if tau_index is None:
+            return chosen
+        return jnp.concatenate([chosen[:tau_index], z_start[tau_index:tau_index + 1], chosen[tau_index:]])
+
+    runs, starts = z0.shape[:2]
+    lanes = (jnp.reshape(z0, (runs * starts, -1)), jnp.repeat(log_target, starts, axis=0),
+             jnp.repeat(weights, starts, axis=0))
+    out = jax.lax.map(lambda lane: one(*lane), lanes, batch_size=LANE_CHUNK)
+    return jnp.reshape(out, (runs, starts, -1))
+
+
+def _initial_estimates(runs: Runs, cfg: _Config, *, init, starts, delay_range, init_entry):
+    """Unconstrained starts ``[runs, starts, P]`` and the ARX crossover guess per run."""
+    from pvid_jax.analysis import crossover
+    from pvid_jax.arx import fit_arx
+
+    model = cfg.model
+    grid = np.geomspace(max(2 * 2 * np.pi / (runs.n_samples * runs.dt), 0.05), 0.7 * np.pi / runs.dt, 48)
+    if model.delay:
+        delays = np.geomspace(delay_range[0], delay_range[1], starts) if starts > 1 else np.array([np.sqrt(delay_range[0] * delay_range[1])])
+    else:
+        delays = np.zeros(max(starts, 1))
+    plant = cfg.plant
+    starts_z = np.zeros((runs.n_runs, len(delays), cfg.n_params))
+    if init == "arx":
+        arx = fit_arx(runs, entry=init_entry)
+        response = arx.frequency_response(grid, plane="z")  # [runs, F]
+        loop = response * _plant_response(plant, grid)[None]
+        guess = crossover(grid, loop)
+        wc0 = np.where(np.isfinite(guess["wc"]), guess["wc"], 1.0)
+        weights = _band_weights(runs, grid)
+    elif isinstance(init, dict):
+        arx, response, wc0, weights = None, None, None, None
+    else:
+        raise ValueError(f"Unknown init: {init!r}. It needs to be 'arx' or a dict of parameter values")
+    for i in range(runs.n_runs):
+        for k, tau in enumerate(delays):
+            if isinstance(init, dict):
+                p = {name: np.asarray(init[name], float).reshape(-1)[i % np.size(init[name])]
+                     if np.ndim(init[name]) else float(init[name]) for name in model.param_names}
+                if model.delay and "tau" not in init:
+                    p["tau"] = tau
+            else:
+                plant_gain = abs(_plant_response(plant, np.array([wc0[i]]))[0])
+                p = model.default_params(crossover=float(wc0[i]), magnitude=1.0 / plant_gain,
+                                         tau=float(tau) if model.delay else 0.15,
+                                         neuromuscular=_arx_shape_guess(arx, i, wc0[i], runs.dt))
+            starts_z[i, k, : model.n_params] = model.to_unconstrained(p)
+    if init == "arx":
+        target_phase = np.unwrap(np.angle(response), axis=-1)
+        with float64():
+            default_phase = np.asarray(jax.vmap(lambda z: model.phase(model.to_physical(z), jnp.asarray(grid)))(
+                jnp.asarray(starts_z[:, 0, : model.n_params])))
+        # put the ARX phase on the branch of the start model at the lowest frequencies
+        turns = np.round((default_phase[:, :3].mean(1) + delays[0] * grid[:3].mean() - target_phase[:, :3].mean(1))
+                         / (2 * np.pi))
+        target_phase = target_phase + 2 * np.pi * turns[:, None]
+        log_target = np.stack([np.log(np.abs(response)), target_phase], axis=1)  # [runs, 2, F]
+        good = np.all(np.isfinite(log_target), axis=(1, 2))
+        tau_index = model.param_names.index("tau") if model.delay else None
+        with float64():
+            fitted = np.asarray(_freq_fit_batch(
+                jnp.asarray(starts_z[:, :, : model.n_params]), jnp.asarray(grid),
+                jnp.asarray(np.where(np.isfinite(log_target), log_target, 0.0)), jnp.asarray(weights),
+                model=model, tau_index=tau_index, max_steps=60))
+        use = good[:, None, None] & np.all(np.isfinite(fitted), axis=-1, keepdims=True)
+        starts_z[:, :, : model.n_params] = np.where(use, fitted, starts_z[:, :, : model.n_params])
+        starts_z[:, :, cfg.n_model:] = _arx_noise_start(arx, cfg.noise)[:, None, :]
+    return starts_z, delays
+
+
+def _arx_noise_start(arx, noise) -> np.ndarray:
+    """Noise parameters ``[runs, p + q]`` that start at the ARX noise model 1/A(q).
+
+    With D = A_arx the whitened output error D(q)(y - G u) is the ARX equation error when
+    G = B/A, so the prediction-error fit starts at the ARX solution's cost and can only
+    improve on it. D of higher degree than A is padded (zero reflection coefficients); of
+    lower degree, or when A is not stable, the start is white (z = 0).
+    """
+    kind, p, q = noise
+    z = np.zeros((arx.a.shape[0], p + q))
+    if kind == "none" or p == 0:
+        return z
+    for i, a in enumerate(np.asarray(arx.a)):
+        poly = np.concatenate([[1.0], -np.asarray(a, float)])
+        if poly.size - 1 > p or not np.all(np.isfinite(poly)):
+            continue
+        roots = np.roots(poly) if poly.size > 1 else np.zeros(0)
+        if np.any(np.abs(roots) >= 0.999):  # keep tanh's argument finite
+            poly = np.poly(roots * np.minimum(1.0, 0.999 / np.maximum(np.abs(roots), 1e-300))).real
+        z[i, : poly.size - 1] = _noise.step_down(poly)
+    return z
+
+
+# ---------------------------------------------------------------------------------------------
+# results
+# ---------------------------------------------------------------------------------------------
+
+
+def _physical_derivative(model: Model, z):
+    """dθ/dz per parameter (the transforms are elementwise)."""
+    out = []
+    for kind, value in zip(model.transforms, z[: model.n_params]):
+        if kind == "positive":
+            out.append(np.exp(value))
+        elif kind == "delay":
+            from pvid_jax.models import DELAY_SCALE
+
+            out.append(DELAY_SCALE / (1.0 + np.exp(-value)))
+        else:
+            out.append(1.0)
+    return np.array(out)
+
+
+@dataclass(frozen=True, eq=False)
+class FittedModel:
+    """One run's fitted model: H(s)·e^{-tau s} (and the plant Yc, when given).
+
+    Attributes:
+        model: the :class:`~pvid_jax.models.Model` structure.
+        params: name -> value (s, rad/s, gains in output/input units).
+        plant: (num, den) of the known Yc, or None.
+        x0: initial state of the realisation used in the fit; bias: output bias (per
+            measured channel).
+        noise_C, noise_D: the noise model H(q) = C(q)/D(q), monic, ascending powers of q^-1.
+    """
+
+    model: Model
+    params: dict
+    plant: tuple | None = None
+    x0: np.ndarray | None = None
+    bias: np.ndarray | None = None
+    noise_C: np.ndarray = field(default_factory=lambda: np.ones(1))
+    noise_D: np.ndarray = field(default_factory=lambda: np.ones(1))
+
+    @property
+    def tau(self) -> float:
+        return float(self.params.get("tau", 0.0))
+
+    def transfer_function(self):
+        """(num, den) of the rational part of H(s) (no delay), descending powers of s."""
+        with float64():
+            num, den = self.model.transfer_function({k: jnp.asarray(v) for k, v in self.params.items()})
+            return np.asarray(num), np.asarray(den)
+
+    def open_loop_transfer_function(self):
+        """(num, den) of H(s)·Yc(s) (no delay); H(s) alone without a plant."""
+        num, den = self.transfer_function()
+        if self.plant is None:
+            return num, den
+        return np.polymul(num, self.plant[0]), np.polymul(den, self.plant[1])
+
+    def state_space(self):
+        """(A, B, C, D) NumPy of the realisation of H(s) (no delay)."""
+        with float64():
+            return tuple(np.asarray(v) for v in self.model.state_space({k: jnp.asarray(v) for k, v in self.params.items()}))
+
+    def frequency_response(self, omega, *, open_loop: bool = True):
+        """Complex response (absolute/rad) at omega (rad/s): H·e^{-jωτ}·Yc (open_loop) or H·e^{-jωτ}."""
+        omega = np.asarray(omega, float)
+        with float64():
+            h = np.asarray(self.model.frequency_response({k: jnp.asarray(v) for k, v in self.params.items()},
+                                                         jnp.asarray(omega)))
+        return h * _plant_response(self.plant, omega) if open_loop else h
+
+    def crossover(self) -> dict:
+        """dict(wc rad/s, phase_margin_deg deg, tau_e s) of the open loop (H·Yc when a plant is given)."""
+        values = _crossover_values(self.model, {k: np.array([v]) for k, v in self.params.items()}, self.plant)
+        return {k: float(v[0]) for k, v in values.items()}
+
+
+def _crossover_values(model: Model, params: dict, plant, *, grid=None):
+    """Crossover of L = H·e^{-jωτ}·Yc for params ``{name: [runs]}``: dict of ``[runs]`` arrays.
+
+    The lowest |L| = 1 crossing on a dense log grid, refined by Newton steps on log|L| in
+    log ω; the phase is continuous (sums of factor angles), so PM needs no unwrapping.
+    """
+    grid = np.geomspace(1e-3, 1e3, 3000) if grid is None else grid
+    names = model.param_names
+    values = np.stack([np.asarray(params[n], float) for n in names], axis=-1)  # [runs, P]
+    with float64():
+        def log_loop(theta, omega):
+            p = {n: theta[j] for j, n in enumerate(names)}
+            h = model.frequency_response(p, omega)
+            return jnp.log(jnp.abs(h)), model.phase(p, omega)
+
+        magnitude, phase = (np.asarray(v) for v in jax.vmap(log_loop, in_axes=(0, None))(jnp.asarray(values), jnp.asarray(grid)))
+    magnitude = magnitude + np.log(np.abs(_plant_response(plant, grid)))[None]
+    above = magnitude > 0
+    crossing = (above[:, :-1] != above[:, 1:]) & np.isfinite(magnitude[:, :-1]) & np.isfinite(magnitude[:, 1:])
+    found = crossing.any(axis=1)
+    k = np.argmax(crossing, axis=1)
+    rows = np.arange(values.shape[0])
+    m0, m1 = magnitude[rows, k], magnitude[rows, k + 1]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        log_w = np.log(grid[k]) + m0 / (m0 - m1) * (np.log(grid[k + 1]) - np.log(grid[k]))
+    log_w = np.where(found, log_w, 0.0)
+    with float64():
+        def gain_at(theta, lw):
+            p = {n: theta[j] for j, n in enumerate(names)}
+            w = jnp.exp(lw)
+            h = model.frequency_response(p, w)
+            num, den = (plant if plant is not None else ((1.0,), (1.0,)))
+            yc = jnp.polyval(jnp.asarray(num, float), 1j * w) / jnp.polyval(jnp.asarray(den, float), 1j * w)
+            return jnp.log(jnp.abs(h * yc))
+
+        refine = jax.vmap(jax.value_and_grad(gain_at, argnums=1))
+        lw = jnp.asarray(log_w)
+        theta = jnp.asarray(values)
+        for _ in range(6):
+            g, dg = refine(theta, lw)
+            lw = lw - jnp.where(jnp.abs(dg) > 0, g / dg, 0.0)
+        wc = np.exp(np.asarray(lw))
+        response_at = np.asarray(jax.vmap(lambda t, w: model.frequency_response(
+            {n: t[j] for j, n in enumerate(names)}, w))(theta, jnp.asarray(wc)))
+    # continuous phase at wc: the grid's continuous phase at the bracket plus the (small)
+    # principal-value step from there to wc
+    response_at = response_at * _plant_response(plant, wc)
+    grid_response = np.exp(magnitude[rows, k] + 1j * (phase[rows, k] + _plant_phase(plant, grid[k])))
+    phase_at = phase[rows, k] + _plant_phase(plant, grid[k]) + np.angle(response_at / grid_response)
+    phase_margin_deg = 180.0 + np.degrees(phase_at)
+    tau_e = np.radians(90.0 - phase_margin_deg) / wc
+    nan = np.full(values.shape[0], np.nan)
+    return {"wc": np.where(found, wc, nan), "phase_margin_deg": np.where(found, phase_margin_deg, nan),
+            "tau_e": np.where(found, tau_e, nan)}
+
+
+def _crossover_gradients(model: Model, params: dict, plant, wc):
+    """d(wc, PM deg, tau_e)/dθ ``[runs, 3, P]`` by the implicit function theorem at |L(j wc)| = 1."""
+    names = model.param_names
+    values = np.stack([np.asarray(params[n], float) for n in names], axis=-1)
+    num, den = (plant if plant is not None else ((1.0,), (1.0,)))
+
+    def log_l(theta, w):
+        p = {n: theta[j] for j, n in enumerate(names)}
+        s = 1j * w
+        yc = jnp.polyval(jnp.asarray(num, float), s) / jnp.polyval(jnp.asarray(den, float), s)
+        value = model.frequency_response(p, w) * yc
+        return jnp.stack([jnp.log(jnp.abs(value)), jnp.angle(value)])
+
+    with float64():
+        jac_theta = jax.vmap(jax.jacfwd(log_l, argnums=0))(jnp.asarray(values), jnp.asarray(wc))  # [runs, 2, P]
+        jac_w = jax.vmap(jax.jacfwd(log_l, argnums=1))(jnp.asarray(values), jnp.asarray(wc))  # [runs, 2]
+    jac_theta, jac_w = np.asarray(jac_theta), np.asarray(jac_w)
+    dwc = -jac_theta[:, 0, :] / jac_w[:, 0:1]
+    dphase = jac_theta[:, 1, :] + jac_w[:, 1:2] * dwc
+    return dwc, np.degrees(dphase), dphase
+
+
+@dataclass(frozen=True, eq=False)
+class OEFit:
+    """Output-error fits of a batch of runs (arrays over runs, best start of each run).
+
+    Attributes:
+        model: the fitted :class:`~pvid_jax.models.Model`; plant: Yc (num, den) or None.
+        params: name -> ``[runs]`` physical values (s, rad/s, gains).
+        tau: ``[runs]`` delay (s) (0 for a model without a delay).
+        converged: ``[runs]`` bool: the solver reported success and the cost is finite.
+        result: ``[runs]`` solver result names (``"successful"``, ``"max_steps_reached"``, ...).
+        n_steps: ``[runs]`` solver steps of the kept start.
+        cost: ``[runs]`` Σ r² of the (whitened, rms-scaled) residuals at the optimum.
+        start_costs: ``[runs, starts]`` final cost of every start; start_delays ``[starts]`` (s).
+        residual_variance: ``[runs]`` variance of the one-step prediction errors in output units².
+        vaf: ``[runs]`` variance accounted for, 1 - var(y - ŷ)/var(y), ŷ the simulated output.
+        r2: ``[runs]`` 1 - Σ(y - ŷ)²/Σy² (the seed's Eq. 14 form) of the simulated output.
+        stderr: name -> ``[runs]`` standard errors with Morelli's correction for coloured
+            residuals (the reported default); stderr_cramer_rao: the uncorrected bounds.
+        covariance, covariance_cramer_rao: ``[runs, P, P]`` over ``model.param_names``.
+        correlation: ``[runs, P, P]`` parameter correlations (from ``covariance``).
+        delay_identifiable: ``[runs]`` False where |corr(tau, other)| > 0.95 or
+            stderr(tau) > 0.5·tau.
+        x0: ``[runs, n]`` initial state; bias: ``[runs, channels]`` output bias.
+        noise_C, noise_D: ``[runs, q+1]``, ``[runs, p+1]`` monic noise polynomials (q^-1).
+        names, conditions: per run. settings: the options used.
+    """
+
+    model: Model
+    plant: tuple | None
+    params: dict
+    tau: np.ndarray
+    converged: np.ndarray
+    result: tuple
+    n_steps: np.ndarray
+    cost: np.ndarray
+    start_costs: np.ndarray
+    start_delays: np.ndarray
+    residual_variance: np.ndarray
+    vaf: np.ndarray
+    r2: np.ndarray
+    stderr: dict
+    stderr_cramer_rao: dict
+    covariance: np.ndarray
+    covariance_cramer_rao: np.ndarray
+    correlation: np.ndarray
+    delay_identifiable: np.ndarray
+    x0: np.ndarray
+    bias: np.ndarray
+    noise_C: np.ndarray
+    noise_D: np.ndarray
+    names: tuple = ()
+    conditions: tuple = ()
+    settings: dict = field(default_factory=dict)
+
+    @property
+    def n_runs(self) -> int:
+        return self.tau.shape[0]
+
+    def model_for(self, i: int) -> FittedModel:
+        """Run i's :class:`FittedModel`."""
+        return FittedModel(model=self.model, params={k: float(v[i]) for k, v in self.params.items()},
+                           plant=self.plant, x0=self.x0[i], bias=self.bias[i],
+                           noise_C=self.noise_C[i], noise_D=self.noise_D[i])
+
+    def frequency_response(self, omega, *, open_loop: bool = True) -> np.ndarray:
+        """``[runs, freqs]`` complex (absolute/rad) at omega (rad/s).
+
+        open_loop=True: H(jω)·e^{-jωτ}·Yc(jω) (Yp·Yc when fitted with a plant); False: the
+        fitted model H(jω)·e^{-jωτ} alone.
+        """
+        omega = np.atleast_1d(np.asarray(omega, float))
+        names = self.model.param_names
+        values = np.stack([self.params[n] for n in names], axis=-1)
+        with float64():
+            h = np.asarray(jax.vmap(lambda t: self.model.frequency_response(
+                {n: t[j] for j, n in enumerate(names)}, jnp.asarray(omega)))(jnp.asarray(values)))
+        return h * _plant_response(self.plant, omega)[None] if open_loop else h
+
+    def crossover(self, *, corrected: bool = True) -> dict:
+        """Crossover of the open loop (H·Yc with a plant) per run, with delta-method errors.
+
+        Returns dict of ``[runs]`` arrays: wc (rad/s), phase_margin_deg (deg), tau_e (s), and
+        wc_stderr, phase_margin_deg_stderr, tau_e_stderr propagated from the parameter
+        covariance (Morelli-corrected when ``corrected``, else Cramér-Rao) through the
+        implicit-function gradients at |L(j wc)| = 1. NaN where there is no crossing.
+        """
+        values = _crossover_values(self.model, self.params, self.plant)
+        wc = values["wc"]
+        safe_wc = np.where(np.isfinite(wc), wc, 1.0)
+        dwc, dpm_deg, dphase = _crossover_gradients(self.model, self.params, self.plant, safe_wc)
+        tau_e = values["tau_e"]
+        dtau_e = -dphase / safe_wc[:, None] - np.where(np.isfinite(tau_e), tau_e, 0.0)[:, None] * dwc / safe_wc[:, None]
+        cov = self.covariance if corrected else self.covariance_cramer_rao
+        out = dict(values)
+        for key, grad in (("wc", dwc), ("phase_margin_deg", dpm_deg), ("tau_e", dtau_e)):
+            var = np.einsum("ra,rab,rb->r", grad, cov, grad)
+            out[f"{key}_stderr"] = np.where(np.isfinite(wc), np.sqrt(np.clip(var, 0, None)), np.nan)
+        return out
+
+
+# ---------------------------------------------------------------------------------------------
+# the public entry point
+# ---------------------------------------------------------------------------------------------
+
+
+def _prepare_data(runs: Runs, cfg: _Config, burn_in_samples: int):
+    n = runs.n_samples
+    lengths = runs.lengths
+    k = np.arange(n)
+    lookahead = 2 if cfg.hold == "cubic" else (1 if cfg.hold == "foh" else 0)
+    weight = (runs.mask & (k[None] >= burn_in_samples) & (k[None] < (lengths[:, None] - lookahead))).astype(float)
+    if cfg.closed_loop:
+        if runs.forcing is None:
+            raise DataError("closed_loop=True needs runs.forcing (the forcing function), but the runs have none")
+        measured = np.stack([runs.output, runs.input], axis=1) if cfg.plant is not None else runs.output[:, None]
+        forcing = runs.forcing
+    else:
+        measured = runs.output[:, None]
+        forcing = np.zeros_like(runs.input) if runs.forcing is None else runs.forcing
+    scale = np.sqrt(np.sum(weight[:, None] * (measured - np.sum(weight[:, None] * measured, -1, keepdims=True)
+                                              / weight.sum(-1)[:, None, None]) ** 2, -1) / weight.sum(-1)[:, None])
+    if np.any(~(scale > 0)):
+        bad = int(np.flatnonzero(~np.all(scale > 0, axis=1))[0])
+        raise DataError(f"run {runs.names[bad]!r}: the output is constant over the fitted samples")
+    return {"u": runs.input, "y": measured, "f": forcing, "weight": weight, "scale": scale}
+
+
+def fit_oe(
+    runs: Runs,
+    *,
+    model,
+    delay: str = "cubic",
+    noise_model=None,
+    init="arx",
+    starts: int = 8,
+    closed_loop: bool = False,
+    plant=None,
+    forcing_enters: str = "error",
+    solver: str = "lm",
+    max_steps: int = 200,
+    delay_range: tuple[float, float] = DEFAULT_DELAY_RANGE,
+    burn_in: float | None = None,
+    init_entry: int = 8,
+    rtol: float = 1e-8,
+    atol: float = 1e-10,
+    loop_pade_order: int = LOOP_PADE_ORDER,
+) -> OEFit:
+    """Fit H(s)·e^{-tau s}, tau a continuous parameter, to every run by output error.
+
+    The model output is simulated from the sampled input through the exact sampled-data
+    discretisation of the delayed model (:mod:`pvid_jax.delay`) and fitted to the measured
+    output, with each run's initial state and output bias estimated:
+
+        y_k = [H(s) e^{-tau s} ũ](k dt) + (free response of x0)_k + B + v_k,
+        minimise Σ_k eps_k²,  eps = D(q)/C(q) v  (eps = v without a noise model).
+
+    Args:
+        runs: :class:`~pvid_jax.runs.Runs`; input = the error e, output = the vehicle
+            output (model Yp·Yc) or, with ``plant``, the pilot's output (model Yp). dt in s.
+        model: a :class:`~pvid_jax.models.Model` or a name (``"crossover"``,
+            ``"crossover-nm"``, ``"precision"``, ``"precision-k/s"``, ``"table1:N"``); see
+            :mod:`pvid_jax.models` and :func:`~pvid_jax.models.rational_model`.
+        delay: how the sampled input is taken between samples, then delayed by tau exactly:
+            ``"cubic"`` (Catmull-Rom, default), ``"foh"`` (linear), ``"zoh"`` (held), or
+            ``"pade:N"`` (e^{-tau s} by an order-N Padé approximant, cubic input).
+            Measured by this library on ``synthetic.seed_loop()`` (noise-free, truth
+            tau = 0.150 s, K = 2, wn = 10 rad/s, zeta = 0.2), model ``"crossover-nm"``:
+            HOLD_FIGURES.
+        noise_model: None (output error), ``"ar:p"`` or ``"arma:p,q"``: a discrete noise model
+            H(q) = C(q)/D(q) (monic, stable and minimum phase by a reflection-coefficient
+            parametrisation) whose inverse whitens the output error (Box-Jenkins, the direct
+            prediction-error method).
+        init: ``"arx"``: fit ARX (Table 1 entry ``init_entry``) to each run, then at each start
+            delay fit the model's remaining parameters to the ARX frequency response
+            (log-magnitude and phase, weighted by the input's power) as the start; or a dict
+            name -> value (scalar or ``[runs]``) of physical start values.
+        starts: number of start delays, spread geometrically over ``delay_range`` (s); all
+            are fitted at once (a batch axis) and the lowest-cost start is kept per run.
+        closed_loop: simulate the whole compensatory loop from ``runs.forcing`` and fit the
+            measured output (with a plant: the pilot's output and the error). Consistent under
+            remnant. The delay inside the loop is an order-``loop_pade_order`` Padé
+            approximant (the cubic interpolation of a signal simulated inside the loop would
+            be non-causal); the forcing itself is taken with the cubic hold.
+        plant: known Yc as (num, den), descending powers of s. The model is then Yp;
+            open-loop results (:meth:`OEFit.crossover`, :meth:`OEFit.frequency_response`)
+            are for Yp·Yc.
+        forcing_enters: with ``closed_loop`` and a plant: ``"error"`` (e = f - y) or
+            ``"plant-input"`` (y = Yc (u + f), e = -y: a disturbance at the plant input).
+        solver: ``"lm"`` (optimistix Levenberg-Marquardt, default), ``"gauss-newton"``,
+            ``"dogleg"``, or minimisers of the sum of squares: ``"bfgs"``, ``"lbfgs"``,
+            ``"adam"`` (optax).
+        max_steps: solver step limit per start; a run that reaches it is flagged
+            (``converged`` False), never hidden.
+        delay_range: (low, high) s for the start delays.
+        burn_in: seconds at the start of each run left out of the cost (its prediction
+            depends on the input before the record); None: ``delay_range[1]`` + 3 samples.
+        init_entry: Table 1 entry of the ARX start.
+        rtol, atol: solver tolerances on the unconstrained parameters and the residuals.
+        loop_pade_order: Padé order of the delay in the closed-loop simulation.
+
+    Returns:
+        :class:`OEFit`.
+
+    Numerics: every JAX computation runs in float64 inside a local context
+    (:func:`pvid_jax._numerics.float64`); the global JAX configuration is never changed.
+    Compiled once per (model, delay, noise model, loop, plant, solver settings) and data
+    shape: fitting new data of the same shape does not recompile.
+    """
+    cfg_model = get_model(model)
+    hold, pade_order = _parse_delay(delay)
+    noise = _noise.parse_noise_model(noise_model)
+    if forcing_enters not in ("error", "plant-input"):
+        raise ValueError(f"Unknown forcing_enters: {forcing_enters!r}. It needs to be one of ['error', 'plant-input']")
+    if forcing_enters == "plant-input" and (plant is None or not closed_loop):
+        raise ValueError("forcing_enters='plant-input' needs closed_loop=True and a plant")
+    if solver not in _SOLVERS:
+        raise ValueError(f"Unknown solver: {solver!r}. It needs to be one of {list(_SOLVERS)}")
+    if int(starts) != starts or starts < 1:
+        raise ValueError(f"starts must be a whole number >= 1; got {starts!r}")
+    if not (0 < delay_range[0] <= delay_range[1]):
+        raise ValueError(f"delay_range must be (low, high) s with 0 < low <= high; got {delay_range!r}")
+    if closed_loop and not cfg_model.delay:
+        pass
+    plant_key = None
+    if plant is not None:
+        num, den = plant
+        num = tuple(float(v) for v in np.atleast_1d(num))
+        den = tuple(float(v) for v in np.atleast_1d(den))
+        if len(np.trim_zeros(np.array(num), "f")) > len(np.trim_zeros(np.array(den), "f")):
+            raise ValueError(f"plant must be proper (num degree <= den degree); got num={num}, den={den}")
+        plant_key = (num, den)
+    cfg = _Config(model=cfg_model, hold=hold, pade_order=pade_order, noise=noise, closed_loop=bool(closed_loop),
+                  forcing_enters=forcing_enters, plant=plant_key, loop_pade_order=int(loop_pade_order),
+                  dt=float(runs.dt), ridge=1e-9)
+    if burn_in is None:
+        burn_in = delay_range[1] + 3 * runs.dt
+    burn_in_samples = int(math.ceil(burn_in / runs.dt))
+    for name, length in zip(runs.names, runs.lengths):
+        if length - burn_in_samples < 4 * cfg.n_params + 10:
+            raise DataError(f"run {name!r}: {length} samples leave too few after a burn-in of {burn_in_samples} "
+                            f"for {cfg.n_params} parameters")
+    data = _prepare_data(runs, cfg, burn_in_samples)
+    z0, delays = _initial_estimates(runs, cfg, init=init, starts=int(starts), delay_range=delay_range,
+                                    init_entry=init_entry)
+    with float64():
+        jdata = {k: jnp.asarray(v) for k, v in data.items()}
+        z, cost, code, steps = _solve_batch(jnp.asarray(z0), jdata, cfg=cfg, solver=solver,
+                                            max_steps=int(max_steps), rtol=float(rtol), atol=float(atol))
+        z, cost, code, steps = (np.asarray(v) for v in (z, cost, code, steps))
+    finite = np.isfinite(cost) & np.all(np.isfinite(z), axis=-1)
+    ranked = np.where(finite, cost, np.inf)
+    best = np.argmin(ranked, axis=1)
+    rows = np.arange(runs.n_runs)
+    z_best = z[rows, best]
+    cost_best = cost[rows, best]
+    code_best = code[rows, best]
+    converged = (code_best == _RESULT_NAMES.index("successful")) & finite[rows, best]
+    with float64():
+        residual, simulation_error, beta, jac_z = (np.asarray(v) for v in _diagnose_batch(
+            jnp.asarray(np.where(np.isfinite(z_best), z_best, 0.0)), jdata, cfg=cfg))
+    return _assemble(runs, cfg, data, z_best, cost_best, code_best, steps[rows, best], cost, delays, converged,
+                     residual, simulation_error, beta, jac_z,
+                     settings=dict(delay=delay, noise_model=noise_model, init=init if isinstance(init, str) else "dict",
+                                   starts=int(starts), closed_loop=bool(closed_loop), forcing_enters=forcing_enters,
+                                   solver=solver, max_steps=int(max_steps), burn_in_samples=burn_in_samples,
+                                   init_entry=init_entry, loop_pade_order=int(loop_pade_order)))
+
+
+def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs, delays, converged,
+              residual, simulation_error, beta, jac_z, *, settings):
+    model = cfg.model
+    n_runs = runs.n_runs
+    P = model.n_params
+    with float64():
+        physical = {k: np.asarray(v) for k, v in jax.vmap(model.to_physical)(jnp.asarray(z_best[:, :P])).items()}
+    weight = data["weight"]
+    channels = cfg.channels
+    n_samples = runs.n_samples
+    n_linear = beta.shape[1]
+    cov = np.full((n_runs, P, P), np.nan)
+    cov_cr = np.full((n_runs, P, P), np.nan)
+    variance = np.full(n_runs, np.nan)
+    vaf = np.full(n_runs, np.nan)
+    r2 = np.full(n_runs, np.nan)
+    for i in range(n_runs):
+        J = jac_z[i]
+        if not np.all(np.isfinite(J)) or not np.all(np.isfinite(residual[i])):
+            continue
+        cr_z, variance_scaled = _uncertainty.cramer_rao(J, residual[i], n_linear=n_linear)
+        mo_z = _uncertainty.morelli(J, residual[i], segments=[n_samples] * channels, n_linear=n_linear)
+        T = np.concatenate([_physical_derivative(model, z_best[i]), np.ones(cfg.n_params - P)])
+        cov_cr[i] = (T[:, None] * cr_z * T[None, :])[:P, :P]
+        cov[i] = (T[:, None] * mo_z * T[None, :])[:P, :P]
+        variance[i] = variance_scaled * data["scale"][i, 0] ** 2
+        used = weight[i] > 0
+        y = data["y"][i, 0, used]
+        err = simulation_error[i, 0, used]
+        vaf[i] = 1.0 - np.var(err) / np.var(y)
+        r2[i] = 1.0 - np.sum(err**2) / np.sum(y**2)
+    sd = np.sqrt(np.clip(np.diagonal(cov, axis1=1, axis2=2), 0, None))
+    sd_cr = np.sqrt(np.clip(np.diagonal(cov_cr, axis1=1, axis2=2), 0, None))
+    corr = np.stack([_uncertainty.correlation(c) for c in cov])
+    tau = physical["tau"] if model.delay else np.zeros(n_runs)
+    if model.delay:
+        t = model.param_names.index("tau")
+        others = np.delete(np.abs(corr[:, t, :]), t, axis=1)
+        identifiable = (np.nanmax(others, axis=1) <= 0.95) & (sd[:, t] <= 0.5 * tau)
+    else:
+        identifiable = np.zeros(n_runs, bool)
+    n_states = beta.shape[1] - channels
+    with float64():
+        C_D = [np.asarray(v) for v in jax.vmap(lambda zn: _noise.polynomials(cfg.noise, zn))(
+            jnp.asarray(z_best[:, P:]))]
+    return OEFit(
+        model=model, plant=cfg.plant, params=physical, tau=tau, converged=converged,
+        result=tuple(_RESULT_NAMES[c] for c in code_best), n_steps=np.asarray(steps), cost=cost_best,
+        start_costs=start_costs, start_delays=np.asarray(delays), residual_variance=variance, vaf=vaf, r2=r2,
+        stderr={n: sd[:, j] for j, n in enumerate(model.param_names)},
+        stderr_cramer_rao={n: sd_cr[:, j] for j, n in enumerate(model.param_names)},
+        covariance=cov, covariance_cramer_rao=cov_cr, correlation=corr, delay_identifiable=identifiable,
+        x0=beta[:, :n_states], bias=beta[:, n_states:],
+        noise_C=C_D[0], noise_D=C_D[1], names=runs.names, conditions=runs.conditions, settings=settings,
+    )

@@ -1,0 +1,59 @@
+"""The continuous-delay output-error estimator against simulation truth."""
+
+import numpy as np
+import pytest
+
+from pvid_jax import synthetic
+from pvid_jax.oe import _solve_batch, fit_oe
+from pvid_jax.runs import stack_runs
+
+DT = 1.0 / 12.0
+
+
+def _crossover_runs(wc, tau, seeds, n_samples=600):
+    """y = wc/s e^{-tau s} u, written analytically for u a sum of sines (no simulation)."""
+    t = np.arange(n_samples) * DT
+    signals, truth = [], []
+    for seed in seeds:
+        rng = np.random.default_rng(seed)
+        omega = np.array([0.3, 0.8, 1.7, 3.1, 5.3])
+        amplitude, phase = rng.uniform(0.5, 1.0, omega.size), rng.uniform(0, 2 * np.pi, omega.size)
+        u = np.sum(amplitude[:, None] * np.sin(omega[:, None] * t + phase[:, None]), axis=0)
+        y = wc * np.sum((-amplitude / omega)[:, None] * np.cos(omega[:, None] * (t - tau) + phase[:, None]), axis=0)
+        signals.append({"input": u, "output": y + 0.3})  # an offset: the x0 / bias fit absorbs it
+        truth.append({"wc": wc, "tau": tau})
+    return stack_runs(signals, dt=DT, names=[f"r{s}" for s in seeds], conditions=["a"] * len(seeds), truth=truth)
+
+
+def test_seed_loop_noise_free_crossover_nm():
+    # Issue 3 target 1 (measured: tau +0.17 ms, K -1e-4 %, wn -0.01 %, zeta -0.4 %, wc +0.005 %).
+    runs = synthetic.seed_loop()
+    fit = fit_oe(runs, model="crossover-nm", starts=2)
+    truth = runs.truth[0]
+    assert fit.converged[0]
+    assert abs(fit.tau[0] - 0.15) < 2e-3
+    assert fit.params["K"][0] == pytest.approx(2.0, rel=5e-3)
+    assert fit.params["wn"][0] == pytest.approx(10.0, rel=2e-2)
+    assert fit.params["zeta"][0] == pytest.approx(0.2, rel=2e-2)
+    assert fit.crossover()["wc"][0] == pytest.approx(truth["wc"], rel=3e-3)
+
+
+def test_fractional_delay_recovered_and_batch_equals_single():
+    runs = _crossover_runs(2.0, 0.2083, seeds=[1, 2, 3])
+    batch = fit_oe(runs, model="crossover", starts=2)
+    np.testing.assert_allclose(batch.params["wc"], 2.0, rtol=1e-4)
+    np.testing.assert_allclose(batch.tau, 0.2083, atol=1e-4)  # 2.5 samples: not a whole number
+    assert np.all(batch.converged)
+    alone = fit_oe(runs.select([1]), model="crossover", starts=2)
+    np.testing.assert_allclose(alone.tau[0], batch.tau[1], rtol=1e-9)
+    np.testing.assert_allclose(alone.params["wc"][0], batch.params["wc"][1], rtol=1e-9)
+
+
+def test_new_data_of_the_same_shape_does_not_recompile():
+    first = _crossover_runs(1.5, 0.15, seeds=[4, 5])
+    second = _crossover_runs(2.5, 0.25, seeds=[6, 7])
+    fit_oe(first, model="crossover", starts=2)
+    compiled = _solve_batch._cache_size()
+    fit = fit_oe(second, model="crossover", starts=2)
+    assert _solve_batch._cache_size() == compiled
+    np.testing.assert_allclose(fit.params["wc"], 2.5, rtol=1e-4)
