@@ -1,0 +1,1108 @@
+"""The ``pvid`` command: ``pvid reproduce`` (the seed's analysis) and ``pvid fit`` (your runs).
+
+``pvid reproduce --out DIR`` runs the seed's whole analysis on the embedded simulated data
+(the seed's simulated loop of Figs. 7-10 and a 43-run flight-like campaign) and writes
+Bode figures like Figs. 7-14, a Table 3-style table and an HTML report into DIR.
+``--oe`` adds the continuous-delay output-error fit (slow: minutes).
+
+``pvid fit DATA --input EXPR --output EXPR ...`` fits a model to every run of a folder of
+recordings and prints a summary; ``--json FILE`` writes the numbers, ``--report DIR`` a
+report with figures.
+
+Exit codes: 0 success; 1 some run did not converge (unless ``--allow-unconverged``);
+2 bad input or options (one line on stderr naming the file and column; no traceback).
+Set ``PVID_DEBUG=1`` to see the traceback of an error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import re
+import sys
+import time
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+EXIT_OK = 0
+EXIT_UNCONVERGED = 1
+EXIT_BAD_INPUT = 2
+
+#: ARX model names: the seed's Table 1 structures fitted by least squares.
+ARX_MODELS = tuple(f"arx:{n}" for n in range(1, 9))
+#: Frequency grid (rad/s) of the Bode curves and of the crossover search with a plant.
+CURVE_OMEGA = np.geomspace(0.05, 20.0, 300)
+#: Runs fitted per output-error chunk (a progress line per chunk on long batches).
+CHUNK = 16
+
+
+class UsageError(ValueError):
+    """A bad option value; the message says what was given and what is allowed."""
+
+
+# --------------------------------------------------------------------------- small helpers
+
+
+class Progress:
+    """One line per stage on a stream, with the elapsed time; silent when disabled."""
+
+    def __init__(self, enabled=True, stream=None):
+        self.enabled = enabled
+        self.stream = stream
+        self.start = time.perf_counter()
+
+    def __call__(self, message: str):
+        if self.enabled:
+            stream = self.stream or sys.stderr
+            print(f"[{time.perf_counter() - self.start:6.1f} s] {message}", file=stream, flush=True)
+
+
+def _one_line(error: BaseException) -> str:
+    text = str(error) or type(error).__name__
+    if isinstance(error, KeyError) and text.startswith("'"):
+        text = text.strip("'")
+    return _option_names(" ".join(text.split()))
+
+
+def _option_names(text: str) -> str:
+    """The loader's keyword hints (dt=, columns=[...], skip_bad=True) written as the command's options."""
+    text = re.sub(r"columns=\[([^\]]*)\]",
+                  lambda m: "--columns " + ",".join(n.strip().strip("'\"") for n in m.group(1).split(",")), text)
+    text = text.replace("skip_bad=True", "--skip-bad")
+    text = re.sub(r"\b(dt|columns|delimiter|manifest)=(?=[^\s=])", r"--\1 ", text)
+    return re.sub(r"\b(dt|columns|delimiter|manifest)=", r"--\1", text)
+
+
+def _oe_module():
+    """pvid_jax.oe when the output-error estimator is installed in this version, else None."""
+    try:
+        from pvid_jax import oe
+    except ImportError:
+        return None
+    return oe if hasattr(oe, "fit_oe") else None
+
+
+def _oe_model_names() -> tuple[str, ...]:
+    try:
+        from pvid_jax.models import MODEL_NAMES
+    except ImportError:
+        return ()
+    return tuple(MODEL_NAMES) if _oe_module() is not None else ()
+
+
+def parse_coefficients(text: str, option: str) -> np.ndarray:
+    """'1,0.5,2' -> array; a clear UsageError naming the option otherwise."""
+    try:
+        values = np.array([float(v) for v in str(text).replace(";", ",").split(",") if v.strip()], dtype=float)
+    except ValueError:
+        raise UsageError(f"{option} {text!r}: give numbers separated by commas, descending powers of s, "
+                         "e.g. 1,0 for s") from None
+    if values.size == 0 or not np.all(np.isfinite(values)):
+        raise UsageError(f"{option} {text!r}: give finite numbers separated by commas, descending powers of s")
+    return values
+
+
+def parse_plant(num_text, den_text):
+    """(num, den) of the plant Yc from --plant-num/--plant-den, or None when neither is given."""
+    if num_text is None and den_text is None:
+        return None
+    if num_text is None or den_text is None:
+        given, missing = ("--plant-num", "--plant-den") if den_text is None else ("--plant-den", "--plant-num")
+        raise UsageError(f"{given} was given without {missing}; give both, e.g. --plant-num 1 --plant-den 1,0 for 1/s")
+    num = parse_coefficients(num_text, "--plant-num")
+    den = parse_coefficients(den_text, "--plant-den")
+    if not np.any(den != 0):
+        raise UsageError(f"--plant-den {den_text!r}: the plant denominator is zero; give its coefficients in "
+                         "descending powers of s, e.g. --plant-den 1,0 for 1/s")
+    if not np.any(num != 0):
+        raise UsageError(f"--plant-num {num_text!r}: the plant numerator is zero; the plant would have no output")
+    num, den = np.trim_zeros(num, "f"), np.trim_zeros(den, "f")
+    if num.size > den.size:
+        raise UsageError(f"--plant-num {num_text!r} / --plant-den {den_text!r}: an improper plant (numerator degree "
+                         f"{num.size - 1} > denominator degree {den.size - 1})")
+    return num, den
+
+
+def parse_delay(text: str) -> str:
+    """Delay representation for the output-error fit: cubic, foh, zoh or pade:N."""
+    text = str(text).strip().lower()
+    if text in ("cubic", "foh", "zoh"):
+        return text
+    match = re.fullmatch(r"pade:(\d+)", text)
+    if match and 1 <= int(match.group(1)) <= 12:
+        return text
+    raise UsageError(f"--delay {text!r}: allowed are cubic (exact, cubic input between samples; default), foh, zoh, "
+                     "or pade:N with N from 1 to 12")
+
+
+def open_loop_response(model_response: np.ndarray, omega: np.ndarray, plant) -> np.ndarray:
+    """The fitted response times the plant Yc(j omega) (when given): the open loop Yp Yc."""
+    if plant is None:
+        return model_response
+    from pvid_jax.sampled import freqresp
+
+    return model_response * freqresp(plant[0], plant[1], omega)
+
+
+# --------------------------------------------------------------------------- per-run fit summary
+
+
+@dataclass
+class FitSummary:
+    """What ``pvid`` reports for one model fitted to a batch of runs (NumPy only).
+
+    Attributes:
+        model: the model name; method: "arx" or "oe".
+        param_names: parameter names; params, stderr: ``[runs, params]``.
+        converged: ``[runs]`` bool. tau: ``[runs]`` delay in s (NaN for ARX, which has none).
+        wc (rad/s), phase_margin_deg (deg), tau_e (s): ``[runs]`` crossover of the open loop
+            (the model times the plant when one is given).
+        vaf (%), r2: ``[runs]``.
+        omega: ``[freqs]`` rad/s; response: ``[runs, freqs]`` complex open-loop response
+            (for ARX at nu' = omega in the w' plane).
+        prediction: ``[runs, samples]`` model output (ARX: one-step prediction; OE: simulated),
+            NaN where there is none; prediction_label names it.
+        messages: ``[runs]`` why a run did not converge ("" when it did).
+        coefficients: for ARX, {"a", "b", "bias"} arrays for the Table 3-style table.
+    """
+
+    model: str
+    method: str
+    param_names: list
+    params: np.ndarray
+    stderr: np.ndarray
+    converged: np.ndarray
+    tau: np.ndarray
+    wc: np.ndarray
+    phase_margin_deg: np.ndarray
+    tau_e: np.ndarray
+    vaf: np.ndarray
+    r2: np.ndarray
+    omega: np.ndarray
+    response: np.ndarray
+    prediction: np.ndarray
+    prediction_label: str
+    messages: list = field(default_factory=list)
+    coefficients: dict | None = None
+
+
+def arx_one_step_prediction(a, b_z, bias, u, y) -> np.ndarray:
+    """One-step ARX prediction yhat_n = sum a_i y_{n-i} + sum b_i u_{n-i} + B ``[samples]``.
+
+    ``b_z`` are the z-domain input coefficients (Table 1 entry 2: b_1 T). The first
+    max(na, nb) samples have no prediction (NaN).
+    """
+    a, b_z = np.asarray(a, float), np.asarray(b_z, float)
+    lag = max(a.size, b_z.size)
+    prediction = np.full(y.shape, np.nan)
+    n = y.size
+    value = np.full(n - lag, float(bias))
+    for i in range(1, a.size + 1):
+        value += a[i - 1] * y[lag - i:n - i]
+    for i in range(1, b_z.size + 1):
+        value += b_z[i - 1] * u[lag - i:n - i]
+    prediction[lag:] = value
+    return prediction
+
+
+def _arx_standard_errors(runs, fit, index: int, structure) -> tuple[np.ndarray, float]:
+    """Standard errors of one run's ARX coefficients, sigma^2 (X^T X)^-1, and the VAF (%).
+
+    The regression is rebuilt from the rows whose samples are all real; sigma^2 is the
+    residual variance with the degrees of freedom removed. Order: free a's, b's, B.
+    """
+    length = int(runs.lengths[index])
+    y, u = runs.output[index, :length], runs.input[index, :length]
+    integrator = structure.fixed_a is not None
+    lag = max(structure.n_a, structure.n_b)
+    scale = runs.dt if structure.b_times_dt else 1.0
+    columns = [y[lag - i:length - i] for i in range(1, structure.n_a + 1) if not integrator]
+    columns += [scale * u[lag - i:length - i] for i in range(1, structure.n_b + 1)]
+    columns.append(np.ones(length - lag))  # fit_arx_summary always fits the bias B
+    regressors = np.stack(columns, axis=1)
+    model = fit.model_for(index)
+    prediction = arx_one_step_prediction(model.a, model.b, model.bias, u, y)[lag:]
+    residual = y[lag:] - prediction
+    dof = max(regressors.shape[0] - regressors.shape[1], 1)
+    sigma2 = float(residual @ residual) / dof
+    with np.errstate(all="ignore"):
+        covariance = sigma2 * np.linalg.pinv(regressors.T @ regressors)
+    stderr = np.sqrt(np.clip(np.diag(covariance), 0.0, None))
+    vaf = 100.0 * (1.0 - np.var(residual) / np.var(y[lag:]))
+    return stderr, vaf
+
+
+def fit_arx_summary(runs, *, entry: int, plant=None, omega=CURVE_OMEGA) -> FitSummary:
+    """ARX (Table 1 ``entry``, with bias) on every run, read through w', as a :class:`FitSummary`."""
+    from pvid_jax.analysis import crossover_of
+    from pvid_jax.arx import fit_arx
+    from pvid_jax.sampled import freqresp, table1
+
+    structure = table1(entry)
+    fit = fit_arx(runs, entry=entry)
+    integrator = structure.fixed_a is not None
+    names = ([] if integrator else [f"a{i}" for i in range(1, structure.n_a + 1)])
+    names += [f"b{i}" for i in range(1, structure.n_b + 1)] + ["B"]
+    params = np.concatenate([fit.a if not integrator else np.zeros((runs.n_runs, 0)), fit.b, fit.bias[:, None]], axis=1)
+    stderr = np.full_like(params, np.nan)
+    vaf = np.full(runs.n_runs, np.nan)
+    prediction = np.full(runs.output.shape, np.nan)
+    wc, pm, tau_e = (np.full(runs.n_runs, np.nan) for _ in range(3))
+    converged = np.all(np.isfinite(params), axis=1) & np.isfinite(fit.r2)
+    messages = ["" if ok else "the least-squares solve gave non-finite coefficients" for ok in converged]
+    for i in range(runs.n_runs):
+        model = fit.model_for(i)
+        length = int(runs.lengths[i])
+        prediction[i, :length] = arx_one_step_prediction(model.a, model.b, model.bias,
+                                                         runs.input[i, :length], runs.output[i, :length])
+        if converged[i]:
+            stderr[i], vaf[i] = _arx_standard_errors(runs, fit, i, structure)
+            if plant is None:
+                c = model.crossover()
+            else:
+                c = crossover_of(lambda w, m=model: m.frequency_response(w) * freqresp(plant[0], plant[1], w))
+            wc[i], pm[i], tau_e[i] = c["wc"], c["phase_margin_deg"], c["tau_e"]
+    response = open_loop_response(fit.frequency_response(omega), omega, plant)
+    return FitSummary(
+        model=f"arx:{entry}", method="arx", param_names=names, params=params, stderr=stderr,
+        converged=converged, tau=np.full(runs.n_runs, np.nan), wc=wc, phase_margin_deg=pm, tau_e=tau_e,
+        vaf=vaf, r2=np.asarray(fit.r2, float), omega=np.asarray(omega), response=response,
+        prediction=prediction, prediction_label=f"ARX entry {entry}, one-step prediction",
+        messages=messages, coefficients={"a": fit.a, "b": fit.b, "bias": fit.bias},
+    )
+
+
+def _chunks(n_runs: int, size: int):
+    return [np.arange(start, min(start + size, n_runs)) for start in range(0, n_runs, size)]
+
+
+def _subset(runs, index):
+    """Runs ``index`` keeping the full padded length, so every chunk has one shape (one compile)."""
+    from pvid_jax.runs import Runs
+
+    pick = lambda x: None if x is None else x[index]
+    return Runs(input=runs.input[index], output=runs.output[index], dt=runs.dt,
+                names=tuple(runs.names[i] for i in index), conditions=tuple(runs.conditions[i] for i in index),
+                mask=runs.mask[index], forcing=pick(runs.forcing),
+                truth=None if runs.truth is None else tuple(runs.truth[i] for i in index))
+
+
+def fit_oe_summary(runs, *, model: str, delay: str = "cubic", starts: int = 8, closed_loop: bool = False,
+                   plant=None, noise_model=None, omega=CURVE_OMEGA, progress: Progress | None = None,
+                   chunk: int = CHUNK) -> FitSummary:
+    """The continuous-delay output-error fit (pvid_jax.oe.fit_oe) as a :class:`FitSummary`.
+
+    Long batches are fitted in chunks of ``chunk`` runs with a progress line per chunk; the
+    last chunk is padded with repeats of its last run so every chunk compiles to one shape.
+    """
+    oe = _oe_module()
+    if oe is None:
+        raise UsageError(f"--model {model!r} needs the output-error estimator (pvid_jax.oe), which this "
+                         f"installation lacks; use one of {', '.join(ARX_MODELS)}")
+    options = dict(model=model, delay=delay, starts=starts, closed_loop=closed_loop)
+    if plant is not None:
+        options["plant"] = plant
+    if noise_model is not None:
+        options["noise_model"] = noise_model
+    n = runs.n_runs
+    groups = _chunks(n, chunk) if n > chunk else [np.arange(n)]
+    per_run = [None] * n
+    for k, index in enumerate(groups):
+        if len(groups) > 1 and progress is not None:
+            progress(f"output-error fit: runs {index[0] + 1}-{index[-1] + 1} of {n}")
+        padded = np.concatenate([index, np.full(len(groups[0]) - len(index), index[-1])]) if len(groups) > 1 else index
+        fit = oe.fit_oe(_subset(runs, padded), **options)
+        for j, i in enumerate(index):
+            per_run[i] = _oe_run_record(fit, j, omega, plant, runs, i)
+    names = list(per_run[0]["param_names"])
+    stack = lambda key: np.array([r[key] for r in per_run])
+    return FitSummary(
+        model=model, method="oe", param_names=names, params=stack("params"), stderr=stack("stderr"),
+        converged=stack("converged").astype(bool), tau=stack("tau"), wc=stack("wc"),
+        phase_margin_deg=stack("phase_margin_deg"), tau_e=stack("tau_e"), vaf=stack("vaf"), r2=stack("r2"),
+        omega=np.asarray(omega), response=stack("response"), prediction=stack("prediction"),
+        prediction_label=f"output error ({model}), simulated",
+        messages=[r["message"] for r in per_run],
+    )
+
+
+def _as_array(value, n):
+    return np.broadcast_to(np.asarray(value, dtype=float), (n,)) if np.ndim(value) == 0 else np.asarray(value, float)
+
+
+def _oe_run_record(fit, j, omega, plant, runs, i) -> dict:
+    """Run j of an OEFit (run i of the batch) as plain NumPy values."""
+    params = fit.params
+    if isinstance(params, dict):
+        names = list(params)
+        values = np.array([np.asarray(params[k], float)[j] for k in names])
+    else:
+        names = list(getattr(fit, "param_names"))
+        values = np.asarray(params, float)[j]
+    stderr_source = getattr(fit, "stderr", None)
+    if isinstance(stderr_source, dict):
+        stderr = np.array([np.asarray(stderr_source.get(k, np.nan), float).reshape(-1)[j]
+                           if np.ndim(stderr_source.get(k, np.nan)) else np.nan for k in names])
+    elif stderr_source is not None:
+        stderr = np.asarray(stderr_source, float)[j]
+    else:
+        stderr = np.full(len(names), np.nan)
+    crossover = fit.crossover()
+    response = np.asarray(fit.frequency_response(omega))[j]
+    # fit.crossover() already includes the plant when fit_oe was given one
+    if plant is not None and not getattr(fit, "includes_plant", True):
+        response = open_loop_response(response, omega, plant)
+    length = int(runs.lengths[i])
+    prediction = np.full(runs.n_samples, np.nan)
+    predicted = getattr(fit, "prediction", None)
+    if predicted is None and hasattr(fit, "simulate"):
+        predicted = fit.simulate()
+    if predicted is not None:
+        predicted = np.asarray(predicted, float)[j]
+        prediction[:min(length, predicted.size)] = predicted[:length]
+    converged = bool(np.asarray(fit.converged)[j])
+    message = ""
+    if not converged:
+        reasons = getattr(fit, "messages", None) or getattr(fit, "message", None)
+        result = getattr(fit, "result", None)
+        if reasons is not None:
+            message = str(np.asarray(reasons, dtype=object)[j])
+        else:
+            message = "the solver did not converge"
+            if result is not None:
+                message += f" (solver result: {np.asarray(result, dtype=object)[j]})"
+    return dict(
+        param_names=names, params=values, stderr=stderr, converged=converged,
+        tau=float(np.asarray(fit.tau, float)[j]),
+        wc=float(np.asarray(crossover["wc"])[j]), phase_margin_deg=float(np.asarray(crossover["phase_margin_deg"])[j]),
+        tau_e=float(np.asarray(crossover["tau_e"])[j]), vaf=100.0 * float(np.asarray(fit.vaf, float)[j]),  # OEFit: fraction
+        r2=float(np.asarray(fit.r2, float)[j]), response=response, prediction=prediction, message=message,
+    )
+
+
+# --------------------------------------------------------------------------- Fourier points
+
+
+@dataclass
+class FourierPoints:
+    """Fourier-coefficient ratios at the forcing's detected frequencies, aligned across runs.
+
+    omega: ``[runs, freqs]`` rad/s (NaN where a run lacks that sine); ratio: C_out/C_in
+    ``[runs, freqs]`` complex (NaN likewise); forcing and output coefficients likewise.
+    """
+
+    omega: np.ndarray
+    ratio: np.ndarray
+    output_coefficients: np.ndarray
+    forcing_coefficients: np.ndarray | None
+
+
+def _align_frequencies(detected: list[np.ndarray], *, tolerance=0.08) -> np.ndarray:
+    """Group per-run detected frequencies (rad/s) into columns present in at least half the runs.
+
+    Sorted frequencies from all runs are split where neighbours differ by more than
+    ``tolerance`` (relative); each group found in >= half of the runs is a column, and each
+    run contributes its member nearest the group's median (NaN if it has none).
+    """
+    pooled = np.sort(np.concatenate([d for d in detected if d.size]))
+    if pooled.size == 0:
+        return np.zeros((len(detected), 0))
+    breaks = np.flatnonzero(np.diff(pooled) > tolerance * pooled[1:]) + 1
+    columns = []
+    for group in np.split(pooled, breaks):
+        low, high = group.min(), group.max()
+        members = [d[(d >= low) & (d <= high)] for d in detected]
+        if sum(m.size > 0 for m in members) * 2 < len(detected):
+            continue
+        centre = np.median(group)
+        columns.append([m[np.argmin(np.abs(m - centre))] if m.size else np.nan for m in members])
+    return np.array(columns).T if columns else np.zeros((len(detected), 0))
+
+
+def fourier_points(runs, *, max_frequency: float | None = None, frequencies=None) -> FourierPoints | None:
+    """Fourier ratios C_out/C_in at the forcing's detected frequencies (Eqs. 2-4), per run.
+
+    With ``frequencies`` (rad/s, ``[freqs]``) those are used for every run; otherwise the
+    frequencies are detected in each run's forcing (signals.detect_frequencies, the seed's
+    salvage of the drifting drive) and aligned across runs. None when there is no forcing.
+    """
+    from pvid_jax.fourier import fourier_coefficients
+    from pvid_jax.signals import detect_frequencies
+
+    if frequencies is None:
+        if runs.forcing is None:
+            return None
+        detected = []
+        for i in range(runs.n_runs):
+            length = int(runs.lengths[i])
+            detected.append(np.asarray(detect_frequencies(runs.forcing[i, :length], runs.dt).frequencies, float))
+        per_run = _align_frequencies(detected)
+    else:
+        per_run = np.broadcast_to(np.asarray(frequencies, float), (runs.n_runs, len(frequencies))).copy()
+    if max_frequency is not None and per_run.size:
+        keep = np.nanmedian(per_run, axis=0) <= max_frequency
+        per_run = per_run[:, keep]
+    if per_run.shape[1] == 0:
+        return None
+    missing = ~np.isfinite(per_run)
+    result = fourier_coefficients(runs, frequencies=per_run)  # NaN marks a sine a run lacks
+    nan_where = lambda x: None if x is None else np.where(missing, np.nan, np.asarray(x))
+    return FourierPoints(
+        omega=np.where(missing, np.nan, np.asarray(result.frequencies, float)),
+        ratio=nan_where(result.ratio),
+        output_coefficients=nan_where(result.output_coefficients),
+        forcing_coefficients=nan_where(getattr(result, "forcing_coefficients", None)),
+    )
+
+
+def rho_squared(points: FourierPoints, rows) -> np.ndarray | None:
+    """rho^2 (Eq. 9) at each point frequency over the runs ``rows`` (>= 2, full columns only)."""
+    from pvid_jax.analysis import linear_correlation
+
+    rows = np.asarray(rows)
+    if rows.size < 2:
+        return None
+    out = points.output_coefficients[rows]
+    ref = None if points.forcing_coefficients is None else points.forcing_coefficients[rows]
+    complete = np.all(np.isfinite(out), axis=0) & (np.all(np.isfinite(ref), axis=0) if ref is not None else True)
+    rho = np.full(out.shape[1], np.nan)
+    if complete.any():
+        rho[complete] = linear_correlation(out[:, complete],
+                                           reference_coefficients=None if ref is None else ref[:, complete])
+    return rho
+
+
+# --------------------------------------------------------------------------- statistics by condition
+
+
+def condition_statistics(summary: FitSummary, conditions) -> dict:
+    """Per condition: n, mean and sample std of wc (rad/s), phase margin (deg), tau_e (s), tau (s)."""
+    labels = np.asarray(conditions, dtype=object)
+    out = {}
+    for name in dict.fromkeys(conditions):
+        rows = labels == name
+        entry = {"n": int(rows.sum())}
+        for key, values in (("wc", summary.wc), ("phase_margin_deg", summary.phase_margin_deg),
+                            ("tau_e", summary.tau_e), ("tau", summary.tau), ("vaf", summary.vaf), ("r2", summary.r2)):
+            v = np.asarray(values, float)[rows]
+            v = v[np.isfinite(v)]
+            entry[f"{key}_mean"] = float(v.mean()) if v.size else float("nan")
+            entry[f"{key}_std"] = float(v.std(ddof=1)) if v.size > 1 else float("nan")
+        entry["n_without_crossover"] = int(np.sum(~np.isfinite(np.asarray(summary.wc)[rows])))
+        out[name] = entry
+    return out
+
+
+def compare_crossover(summary: FitSummary, conditions) -> dict | None:
+    """Wilcoxon rank-sum of wc between the two conditions; None unless there are exactly two."""
+    from pvid_jax.analysis import compare_conditions
+
+    if len(set(conditions)) != 2:
+        return None
+    try:
+        result = compare_conditions(summary.wc, conditions)
+    except ValueError:
+        return None
+    return {"test": result["test"], "conditions": list(result["conditions"]), "statistic": result["statistic"],
+            "p": result["p"], "n": list(result["n"]), "dropped": result.get("dropped", 0)}
+
+
+# --------------------------------------------------------------------------- figures shared by both commands
+
+
+def _condition_colour(k):
+    return ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown")[k % 6]
+
+
+def _safe_name(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9._-]+", "_", text).strip("_") or "run"
+
+
+def condition_bode_figures(directory: Path, summaries: list[FitSummary], runs, *, points: FourierPoints | None,
+                           crossover_from: FitSummary, prefix: str, title: str, truth_curve=None,
+                           omega_range=(0.1, 10.0), figure_numbers=None) -> list[tuple[str, str]]:
+    """One Bode figure per condition (and per summary when ``figure_numbers`` is given).
+
+    Each shows mean +/- std bands of the summaries' responses over the condition's runs,
+    the Fourier points with their std, the crossover model with the condition's mean wc and
+    tau_e of ``crossover_from``, and, for simulated data, the mean true response.
+    Returns (file name, caption) pairs.
+    """
+    from pvid_jax import report
+
+    written = []
+    labels = np.asarray(runs.conditions, dtype=object)
+    conditions = list(dict.fromkeys(runs.conditions))
+    groups = [[s] for s in summaries] if figure_numbers else [summaries]
+    for g, group in enumerate(groups):
+        for k, condition in enumerate(conditions):
+            rows = np.flatnonzero(labels == condition)
+            bands = []
+            for s_index, s in enumerate(group):
+                colour = _condition_colour(k) if len(group) == 1 else _condition_colour(s_index)
+                bands.append(report.Band(_summary_label(s), s.omega, s.response[rows], colour=colour))
+            point_groups = []
+            if points is not None:
+                point_groups.append(report.Points("Fourier coefficients", points.omega[rows], points.ratio[rows]))
+            curves = []
+            if truth_curve is not None:
+                curves.append(report.Curve("simulation truth (mean over runs)", truth_curve[0],
+                                           np.mean(truth_curve[1][rows], axis=0), colour="0.35", style="--"))
+            reference = crossover_from if crossover_from in group else group[0]
+            stats = condition_statistics(reference, runs.conditions)[condition]
+            model = {"wc": stats["wc_mean"], "tau_e": stats["tau_e_mean"]}
+            r2 = np.nanmean(reference.r2[rows])
+            note = f"{_summary_label(reference)}: mean R² = {r2:.4f}"
+            if points is not None:
+                rho = rho_squared(points, rows)
+                if rho is not None and np.any(np.isfinite(rho)):
+                    note += f"\nρ² at the sines: {np.nanmin(rho):.2f} to {np.nanmax(rho):.2f}"
+            heading = f"{title}, {condition or 'all runs'}"
+            if figure_numbers:
+                heading = f"Fig. {figure_numbers[g][k]}-like: " + heading + f", {_summary_label(group[0])}"
+            figure = report.bode_figure(title=heading, curves=curves, bands=bands, points=point_groups,
+                                        crossover_model=model, omega_range=omega_range, note=note)
+            tag = "_".join(_safe_name(s.model) for s in group)
+            number = f"{figure_numbers[g][k]:02d}" if figure_numbers else ""
+            name = f"{prefix}{number}_{tag}_{_safe_name(condition or 'all')}.png"
+            report.save_figure(figure, directory / name)
+            written.append((name, f"{heading}: bands are mean ± std over {rows.size} runs; the dotted line is the "
+                                  f"crossover model with the mean ωc and τe of {_summary_label(reference)}"))
+    return written
+
+
+def _summary_label(summary: FitSummary) -> str:
+    if summary.method == "arx":
+        return f"ARX entry {summary.model.split(':')[1]} (w′)"
+    return f"output error {summary.model}"
+
+
+def crossover_figure(directory: Path, summaries: list[FitSummary], runs, comparisons: dict, *, name: str,
+                     truth=None) -> tuple[str, str]:
+    from pvid_jax import report
+
+    labels = np.asarray(runs.conditions, dtype=object)
+    conditions = list(dict.fromkeys(runs.conditions))
+    values = {_summary_label(s): {c: s.wc[labels == c] for c in conditions} for s in summaries}
+    p = {_summary_label(s): (comparisons.get(s.model) or {}).get("p") for s in summaries}
+    truth_groups = None if truth is None else {c: truth[labels == c] for c in conditions}
+    figure = report.crossover_strip_figure(values, p=p, truth=truth_groups,
+                                           title="crossover frequency ωc per run, by condition")
+    report.save_figure(figure, directory / name)
+    return name, "crossover frequency per run (dots), box = quartiles, bar = mean; Wilcoxon rank-sum p per method"
+
+
+def time_history_figures(directory: Path, summaries: list[FitSummary], runs, rows, *, prefix: str,
+                         ylabel: str = "output") -> list[tuple[str, str]]:
+    from pvid_jax import report
+
+    written = []
+    for i in rows:
+        length = int(runs.lengths[i])
+        t = np.arange(length) * runs.dt
+        predicted = {s.prediction_label: s.prediction[i, :length] for s in summaries
+                     if np.any(np.isfinite(s.prediction[i, :length]))}
+        if not predicted:
+            continue
+        forcing = None if runs.forcing is None else runs.forcing[i, :length]
+        condition = f" ({runs.conditions[i]})" if runs.conditions[i] else ""
+        figure = report.time_history_figure(t, runs.output[i, :length], predicted,
+                                            title=f"run {runs.names[i]}{condition}", ylabel=ylabel, forcing=forcing)
+        name = f"{prefix}_{i + 1:03d}_{_safe_name(Path(runs.names[i]).stem)}.png"
+        report.save_figure(figure, directory / name)
+        written.append((name, f"run {runs.names[i]}{condition}: measured and predicted output, and residuals"))
+    return written
+
+
+# --------------------------------------------------------------------------- pvid reproduce
+
+
+def reproduce(out: Path, *, seed: int = 0, with_oe: bool = False, progress: Progress | None = None,
+              stream=None) -> dict:
+    """The seed's analysis on the embedded data; figures and report into ``out``; returns results.
+
+    Stages: the simulated loop (Figs. 7-10, no noise and white noise); the 43-run campaign:
+    ARX entries 5 and 8 (Table 3), crossover per run and per condition with the Wilcoxon
+    test, Fourier coefficients at the detected frequencies with rho^2, Bode figures like
+    Figs. 11-14; the HTML report. The output-error fit (slow to compile) only with ``with_oe``.
+    """
+    from pvid_jax import report, synthetic
+    from pvid_jax.sampled import freqresp
+
+    progress = progress or Progress(True)
+    stream = stream or sys.stdout
+    say = lambda text="": print(text, file=stream, flush=True)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    for old in out.glob("*.png"):  # a report folder holds this run's figures only
+        old.unlink()
+    results = {"seed_reported": report.SEED_RESULTS}
+    sections = []
+
+    # ---- simulated system (Figs. 7-10)
+    progress("stage 1/6: the seed's simulated loop (Fig. 5), no noise and white noise at the pilot output")
+    simulated_figures = []
+    simulated_rows = []
+    table2_frequencies = 2 * np.pi * synthetic.TABLE2_CYCLES / synthetic.RUN_LENGTH
+    fig_number = {("none", 5): 7, ("none", 8): 8, ("white", 5): 9, ("white", 8): 10}
+    results["simulated"] = {}
+    for noise in ("none", "white"):
+        runs = synthetic.seed_loop(noise=noise, seed=seed)
+        truth = runs.truth[0]
+        true_response = (freqresp(*truth["Yp"], CURVE_OMEGA, tau=truth["tau"]) * freqresp(*truth["Yc"], CURVE_OMEGA))
+        points = fourier_points(runs, frequencies=table2_frequencies[table2_frequencies < 10.0])
+        true_at_points = (freqresp(*truth["Yp"], points.omega[0], tau=truth["tau"])
+                          * freqresp(*truth["Yc"], points.omega[0]))
+        fourier_error_db = np.max(np.abs(20 * np.log10(np.abs(points.ratio[0] / true_at_points))))
+        fourier_error_deg = np.max(np.abs(np.degrees(np.angle(points.ratio[0] / true_at_points))))
+        results["simulated"][noise] = {"truth": {k: truth[k] for k in ("wc", "phase_margin_deg", "tau_e")},
+                                       "fourier_max_error_db": fourier_error_db,
+                                       "fourier_max_error_deg": fourier_error_deg}
+        for entry in (5, 8):
+            summary = fit_arx_summary(runs, entry=entry)
+            label = "no noise" if noise == "none" else "white noise (rms = forcing rms)"
+            number = fig_number[(noise, entry)]
+            figure = report.bode_figure(
+                title=f"Fig. {number}-like: simulated loop of Fig. 5, entry {entry}, {label}",
+                curves=[report.Curve("true Yp·Yc (Eqs. 7-8)", CURVE_OMEGA, true_response, colour="0.3", style="--"),
+                        report.Curve(f"ARX entry {entry} (w′, ν′ axis)", CURVE_OMEGA, summary.response[0],
+                                     colour="tab:red")],
+                points=[report.Points("Fourier coefficients (Table 2 sines)", points.omega, points.ratio)]
+                if noise == "none" else [],
+                crossover_model={"wc": truth["wc"], "tau_e": truth["tau_e"], "source": "truth"},
+                omega_range=(0.1, 10.0), note=f"R² = {summary.r2[0]:.4f}",
+            )
+            name = f"fig{number:02d}_simulated_entry{entry}_{noise}.png"
+            report.save_figure(figure, out / name)
+            simulated_figures.append((name, f"Fig. {number}-like: entry {entry}, {label}"))
+            results["simulated"][noise][f"entry{entry}"] = {
+                "r2": summary.r2[0], "wc": summary.wc[0], "phase_margin_deg": summary.phase_margin_deg[0],
+                "tau_e": summary.tau_e[0], "a": summary.coefficients["a"][0], "b": summary.coefficients["b"][0],
+                "B": summary.coefficients["bias"][0]}
+            simulated_rows.append([f"entry {entry}", label, summary.r2[0], summary.wc[0], truth["wc"],
+                                   summary.phase_margin_deg[0], truth["phase_margin_deg"]])
+    header = ["ARX", "noise", "R²", "wc (rad/s)", "true wc", "PM (deg)", "true PM"]
+    say(report.format_table(header, simulated_rows, title="Simulated loop (Figs. 7-10): ARX read through w′ "
+                                                         "(the seed reports R² = 0.999 for all four)"))
+    none = results["simulated"]["none"]
+    say(f"Fourier coefficients vs true Yp·Yc on the noise-free loop: max error "
+        f"{none['fourier_max_error_db']:.3g} dB, {none['fourier_max_error_deg']:.3g} deg")
+    say()
+    sections.append(report.Section(
+        "Simulated system (Figs. 7-10)",
+        text="The seed's simulated loop (Fig. 5, Eqs. 7-8) driven by the Table 2 sum of sines; ARX entries 5 and 8 "
+             "read through the w′ transform against the true Yp·Yc and the Fourier coefficients.",
+        tables=[report.format_table_html(header, simulated_rows)], figures=simulated_figures))
+
+    # ---- campaign
+    progress("stage 2/6: the 43-run flight-like campaign (33 '3g', 10 'level')")
+    runs = synthetic.campaign(seed=seed)
+    conditions = list(runs.conditions)
+    truth_wc = np.array([t["wc"] for t in runs.truth])
+    truth_response = np.array([freqresp(*t["Yp"], CURVE_OMEGA, tau=t["params"]["tau"] if "params" in t else t["tau"])
+                               * freqresp(*t["Yc"], CURVE_OMEGA) for t in runs.truth])
+
+    progress("stage 3/6: ARX least squares, entries 5 and 8, every run (Table 3)")
+    arx = {entry: fit_arx_summary(runs, entry=entry) for entry in (5, 8)}
+    table3 = report.table3_summary({e: s.coefficients for e, s in arx.items()}, conditions)
+    table_text = report.format_table3(
+        table3, reference=report.SEED_TABLE3,
+        title="Table 3: least-squares identification, mean and (std) over runs; 'seed' columns: the published values")
+    say(table_text)
+    say()
+    results["table3"] = table3
+    results["table3_seed"] = report.SEED_TABLE3
+
+    summaries = [arx[5], arx[8]]
+    oe_summary = None
+    oe = _oe_module() if with_oe else None
+    if not with_oe:
+        progress("stage 4/6: output-error fit skipped (pvid reproduce --oe runs it; it takes minutes)")
+    elif oe is not None:
+        progress("stage 4/6: continuous-delay output-error fit (the seed's conclusion 4), every run")
+        try:
+            oe_summary = fit_oe_summary(runs, model="precision-k/s", progress=progress, **_reproduce_oe_options(runs))
+            summaries.append(oe_summary)
+        except Exception as error:  # the reproduce job must still deliver the seed's own analysis
+            progress(f"output-error fit failed, left out: {_one_line(error)}")
+    else:
+        progress("stage 4/6: output-error fit not available in this installation; skipped")
+
+    progress("stage 5/6: crossover per run (w′), per condition, Wilcoxon rank-sum; Fourier coefficients and rho^2")
+    comparisons = {s.model: compare_crossover(s, conditions) for s in summaries}
+    statistics = {s.model: condition_statistics(s, conditions) for s in summaries}
+    truth_stats = {c: {"n": int(np.sum(np.asarray(conditions) == c)),
+                       "wc_mean": float(truth_wc[np.asarray(conditions) == c].mean())}
+                   for c in dict.fromkeys(conditions)}
+    from pvid_jax.analysis import compare_conditions
+
+    truth_p = compare_conditions(truth_wc, conditions)["p"]
+    rows = []
+    for c in dict.fromkeys(conditions):
+        row = [c, truth_stats[c]["n"], truth_stats[c]["wc_mean"]]
+        for s in summaries:
+            st = statistics[s.model][c]
+            row += [f"{st['wc_mean']:.3f} ± {st['wc_std']:.3f}", st["tau_e_mean"]]
+        row.append(report.SEED_RESULTS["entry8_mean_crossover_rad_s"].get(c))
+        rows.append(row)
+    p_row = ["Wilcoxon p", "", truth_p]
+    for s in summaries:
+        p_row += [comparisons[s.model]["p"] if comparisons[s.model] else None, ""]
+    p_row.append(report.SEED_RESULTS["crossover_difference_wilcoxon_p"])
+    rows.append(p_row)
+    header = ["condition", "n", "true wc"]
+    for s in summaries:
+        short = "ARX" + s.model.split(":")[1] if s.method == "arx" else "OE"
+        header += [f"{short} wc mean ± std", f"{short} tau_e"]
+    header.append("seed entry-8 wc")
+    crossover_text = report.format_table(header, rows, title="Crossover frequency wc (rad/s) and effective delay "
+                                                             "tau_e (s), mean per condition")
+    say(crossover_text)
+    for s in summaries:
+        comp = comparisons[s.model]
+        if comp:
+            a, b = comp["conditions"]
+            say(f"{_summary_label(s)}: mean wc {statistics[s.model][a]['wc_mean']:.3f} ({a}) vs "
+                f"{statistics[s.model][b]['wc_mean']:.3f} ({b}) rad/s, Wilcoxon rank-sum p = {comp['p']:.2g}")
+    say(f"seed (flight data, entry 8): 1.71 (3g) vs 1.18 (level) rad/s, p = 0.0075")
+    say()
+
+    points = fourier_points(runs, max_frequency=10.0)
+    rho = {}
+    if points is not None:
+        for c in dict.fromkeys(conditions):
+            r = rho_squared(points, np.flatnonzero(np.asarray(conditions) == c))
+            rho[c] = r
+        frequencies = np.nanmedian(points.omega, axis=0)
+        say("Fourier coefficients at the forcing's detected frequencies (rad/s): "
+            + ", ".join(f"{w:.2f}" for w in frequencies)
+            + "  (seed's flight record: 0.18, 0.79, 1.00, 1.49, 2.49, 3.23, 5.09, 7.00)")
+        for c, r in rho.items():
+            if r is not None:
+                say(f"rho^2 ({c}): " + ", ".join("–" if not np.isfinite(v) else f"{v:.2f}" for v in r)
+                    + ("  (–: a run of this condition lacks that sine)" if not np.all(np.isfinite(r)) else ""))
+        say()
+    results["crossover"] = {
+        "truth": {"per_condition": truth_stats, "wilcoxon_p": truth_p, "wc": truth_wc},
+        **{s.model: {"per_condition": statistics[s.model], "comparison": comparisons[s.model],
+                     "wc": s.wc, "phase_margin_deg": s.phase_margin_deg, "tau_e": s.tau_e} for s in summaries},
+    }
+    if points is not None:
+        results["fourier"] = {"frequencies_rad_s": np.nanmedian(points.omega, axis=0),
+                              "rho_squared": {c: r for c, r in rho.items()},
+                              "magnitude_db_mean": {c: np.nanmean(20 * np.log10(np.abs(points.ratio[np.asarray(conditions) == c])), axis=0)
+                                                    for c in dict.fromkeys(conditions)}}
+
+    progress("stage 6/6: figures (Figs. 11-14-like Bode plots, crossover, time histories) and the HTML report")
+    numbers = [[11, 13], [12, 14]]  # the seed: Fig. 11/13 entry 5 (3g/level), Fig. 12/14 entry 8
+    campaign_figures = condition_bode_figures(
+        out, [arx[5], arx[8]], runs, points=points, crossover_from=arx[8], prefix="fig", title="campaign",
+        truth_curve=(CURVE_OMEGA, truth_response), figure_numbers=numbers)
+    extra_figures = []
+    if oe_summary is not None:
+        extra_figures += condition_bode_figures(out, [oe_summary, arx[8]], runs, points=points, crossover_from=oe_summary,
+                                                prefix="bode_oe", title="campaign",
+                                                truth_curve=(CURVE_OMEGA, truth_response))
+    extra_figures.append(crossover_figure(out, summaries, runs, comparisons, name="crossover_by_condition.png",
+                                          truth=truth_wc))
+    first_of_each = [conditions.index(c) for c in dict.fromkeys(conditions)]
+    extra_figures += time_history_figures(out, summaries[1:], runs, first_of_each, prefix="time",
+                                          ylabel="vehicle output β (simulation units)")
+
+    sections.append(report.Section(
+        "Table 3: least-squares coefficients",
+        text="Means and standard deviations over runs of the ARX coefficients of Table 1 entries 5 and 8 "
+             "(with the bias B of Eq. 15), beside the seed's published Table 3 (flight data).",
+        tables=[report.format_table3_html(table3, reference=report.SEED_TABLE3)]))
+    sections.append(report.Section(
+        "Crossover frequency by condition",
+        text="Crossover of each run's open loop read through w′ (ARX) or of the continuous model (output error); "
+             "simulation truth beside; Wilcoxon rank-sum test between the conditions.",
+        preformatted=crossover_text))
+    sections.append(report.Section("Bode plots of the campaign (Figs. 11-14)", figures=campaign_figures))
+    sections.append(report.Section("Crossover plot, output-error Bode plots and time histories",
+                                   figures=extra_figures))
+    results["runs"] = [{"name": n, "condition": c} for n, c in zip(runs.names, conditions)]
+    report.write_html_report(out, title="pvid reproduce: Hess & Mnich, identification of pilot-vehicle dynamics",
+                             sections=sections, results=results,
+                             intro="The seed's analysis on the embedded simulated data (pvid_jax.synthetic).")
+    results["_figures"] = sorted(p.name for p in out.glob("*.png"))
+    return results
+
+
+def _reproduce_oe_options(runs) -> dict:
+    """Options of the output-error fit in ``pvid reproduce`` (closed loop when the forcing is known)."""
+    return {"starts": 4}
+
+
+# --------------------------------------------------------------------------- pvid fit
+
+
+def _fit_settings(args, plant) -> dict:
+    return {
+        "data": list(args.data), "input": args.input, "output": args.output, "forcing": args.forcing,
+        "manifest": args.manifest, "columns": args.columns, "dt": args.dt, "delimiter": args.delimiter,
+        "model": args.model, "delay": args.delay, "plant": None if plant is None else
+        {"num": plant[0].tolist(), "den": plant[1].tolist()}, "closed_loop": args.closed_loop,
+        "starts": args.starts, "allow_unconverged": args.allow_unconverged, "skip_bad": args.skip_bad,
+        "json": args.json, "report": args.report,
+    }
+
+
+def _check_run_lengths(runs, model: str, input_expr: str, output_expr: str):
+    """A run shorter than the model needs: one line naming the file and the columns."""
+    if model.startswith("arx:"):
+        from pvid_jax.sampled import table1
+
+        structure = table1(int(model.split(":")[1]))
+        n_params = (0 if structure.fixed_a is not None else structure.n_a) + structure.n_b + 1
+        needed = max(structure.n_a, structure.n_b) + 2 * n_params
+    else:
+        needed = 64
+    for name, length in zip(runs.names, runs.lengths):
+        if length < needed:
+            raise UsageError(f"{name}: columns '{input_expr}' (input) and '{output_expr}' (output) have {int(length)} "
+                             f"samples; the model {model} needs at least {needed}. Give longer runs or a smaller model")
+
+
+def fit_command(args) -> int:
+    from pvid_jax import __version__, report
+    from pvid_jax.loading import load_runs_report
+
+    model = args.model or _default_model(args)
+    known = list(ARX_MODELS) + list(_oe_model_names())
+    if model not in known:
+        raise UsageError(f"--model {model!r} is unknown; choose one of: {', '.join(known)}")
+    plant = parse_plant(args.plant_num, args.plant_den)
+    delay = parse_delay(args.delay)
+    if args.starts < 1:
+        raise UsageError(f"--starts {args.starts}: give a whole number of starting delays >= 1")
+    if args.closed_loop and not args.forcing:
+        raise UsageError("--closed-loop simulates the whole loop from the forcing function; give --forcing EXPR")
+    if args.closed_loop and model.startswith("arx:"):
+        raise UsageError(f"--closed-loop applies to the output-error models, not to {model}")
+    if args.dt is not None and not (math.isfinite(args.dt) and args.dt > 0):
+        raise UsageError(f"--dt {args.dt}: give the sample time as a positive number of seconds")
+    data = args.data[0] if len(args.data) == 1 else list(args.data)
+    progress = Progress(not args.quiet)
+    runs, skipped = load_runs_report(
+        data, input=args.input, output=args.output, forcing=args.forcing, manifest=args.manifest,
+        columns=args.columns, dt=args.dt, delimiter=args.delimiter, skip_bad=args.skip_bad)
+    skipped = [type(item)(item.file, _option_names(item.reason)) for item in skipped]
+    for item in skipped:
+        print(f"pvid fit: skipped {item.file}: {item.reason}", file=sys.stderr)
+    if skipped:
+        print(f"pvid fit: {len(skipped)} file(s) skipped (--skip-bad); {runs.n_runs} run(s) fitted", file=sys.stderr)
+    _check_run_lengths(runs, model, args.input, args.output)
+    long_batch = runs.n_runs > CHUNK
+    if long_batch:
+        progress(f"loaded {runs.n_runs} runs (dt = {runs.dt:.6g} s); fitting {model}")
+    if model.startswith("arx:"):
+        summary = fit_arx_summary(runs, entry=int(model.split(":")[1]), plant=plant)
+    else:
+        summary = fit_oe_summary(runs, model=model, delay=delay, starts=args.starts, closed_loop=args.closed_loop,
+                                 plant=plant, progress=progress if long_batch else None)
+    conditions = list(runs.conditions)
+    statistics = condition_statistics(summary, conditions)
+    comparison = compare_crossover(summary, conditions)
+    document = {
+        "runs": [_run_document(summary, runs, i) for i in range(runs.n_runs)],
+        "conditions": statistics,
+        "skipped": [{"file": s.file, "reason": s.reason} for s in skipped],
+        "settings": {**_fit_settings(args, plant), "model": model, "delay": delay, "dt_s": runs.dt},
+        "version": __version__,
+    }
+    if comparison is not None:
+        document["comparison"] = comparison
+    print(_fit_summary_text(summary, runs, statistics, comparison))
+    if args.json:
+        report.write_json_atomic(args.json, document)
+        progress(f"wrote {args.json}") if long_batch else None
+    if args.report:
+        fit_report(Path(args.report), summary, runs, document, plant=plant, progress=progress if long_batch else None)
+        print(f"report: {Path(args.report) / 'index.html'}")
+    bad = [runs.names[i] for i in np.flatnonzero(~summary.converged)]
+    if bad:
+        reasons = "; ".join(f"{runs.names[i]}: {summary.messages[i] or 'did not converge'}"
+                            for i in np.flatnonzero(~summary.converged))
+        print(f"pvid fit: {len(bad)} of {runs.n_runs} run(s) did not converge: {reasons}", file=sys.stderr)
+        if not args.allow_unconverged:
+            print("pvid fit: exit code 1; --allow-unconverged accepts these results", file=sys.stderr)
+            return EXIT_UNCONVERGED
+    return EXIT_OK
+
+
+def _default_model(args) -> str:
+    if _oe_module() is None:
+        return "arx:8"
+    return "precision" if args.plant_num is not None else "crossover-nm"
+
+
+def _run_document(summary: FitSummary, runs, i: int) -> dict:
+    return {
+        "file": runs.names[i], "condition": runs.conditions[i], "converged": bool(summary.converged[i]),
+        "message": summary.messages[i] if summary.messages else "",
+        "params": dict(zip(summary.param_names, summary.params[i].tolist())),
+        "stderr": dict(zip(summary.param_names, summary.stderr[i].tolist())),
+        "tau": summary.tau[i], "wc": summary.wc[i], "phase_margin_deg": summary.phase_margin_deg[i],
+        "tau_e": summary.tau_e[i], "vaf": summary.vaf[i], "r2": summary.r2[i],
+        "samples": int(runs.lengths[i]),
+    }
+
+
+def _fit_summary_text(summary: FitSummary, runs, statistics: dict, comparison: dict | None) -> str:
+    from pvid_jax import report
+
+    header = ["run", "condition", "converged", "wc (rad/s)", "PM (deg)", "tau_e (s)", "tau (s)", "VAF (%)", "R²"]
+    rows = [[runs.names[i], runs.conditions[i] or "", bool(summary.converged[i]), summary.wc[i],
+             summary.phase_margin_deg[i], summary.tau_e[i], summary.tau[i], summary.vaf[i], summary.r2[i]]
+            for i in range(runs.n_runs)]
+    lines = [report.format_table(header, rows, title=f"pvid fit: model {summary.model}, {runs.n_runs} run(s), "
+                                                     f"dt = {runs.dt:.6g} s")]
+    header = ["condition", "n", "wc mean", "wc std", "PM mean", "tau_e mean", "tau_e std", "tau mean"]
+    rows = [[c or "(none)", s["n"], s["wc_mean"], s["wc_std"], s["phase_margin_deg_mean"], s["tau_e_mean"],
+             s["tau_e_std"], s["tau_mean"]] for c, s in statistics.items()]
+    lines += ["", report.format_table(header, rows, title="per condition (wc rad/s, PM deg, tau s)")]
+    if comparison is not None:
+        a, b = comparison["conditions"]
+        lines.append(f"Wilcoxon rank-sum on wc, {a} vs {b}: statistic {comparison['statistic']:.3f}, "
+                     f"p = {comparison['p']:.3g}")
+    return "\n".join(lines)
+
+
+def fit_report(directory: Path, summary: FitSummary, runs, document: dict, *, plant=None, progress=None):
+    """The --report folder: Bode per condition, crossover strip plot, time histories, table, JSON."""
+    from pvid_jax import report
+
+    directory.mkdir(parents=True, exist_ok=True)
+    for old in directory.glob("*.png"):
+        old.unlink()
+    if progress:
+        progress("writing the report")
+    points = fourier_points(runs) if runs.forcing is not None else None
+    if points is not None and plant is not None:
+        # the points are model-output ratios (e.g. Yp); draw the open loop Yp Yc like the curves
+        points.ratio = open_loop_response(points.ratio, points.omega, plant)
+    top = float(min(np.pi / runs.dt, CURVE_OMEGA[-1]))
+    high = top if points is None else float(min(top, max(2 * np.nanmax(points.omega), 1.0)))
+    omega_range = (float(CURVE_OMEGA[0]) if points is None else max(CURVE_OMEGA[0], 0.5 * np.nanmin(points.omega)), high)
+    what = "open loop Yp·Yc (model × plant)" if plant is not None else "fitted model"
+    bode = condition_bode_figures(directory, [summary], runs, points=points, crossover_from=summary, prefix="bode",
+                                  title=what, omega_range=omega_range)
+    comparisons = {summary.model: document.get("comparison")}
+    strip = [crossover_figure(directory, [summary], runs, comparisons, name="crossover_by_condition.png")]
+    output = document["settings"].get("output") or "output"
+    times = time_history_figures(directory, [summary], runs, range(runs.n_runs), prefix="time",
+                                 ylabel=f"output {output} (data units)")
+    sections = [report.Section("Summary", preformatted=_fit_summary_text(summary, runs, document["conditions"],
+                                                                          document.get("comparison")))]
+    if summary.coefficients is not None:
+        table = report.table3_summary({int(summary.model.split(":")[1]): summary.coefficients}, runs.conditions)
+        sections.append(report.Section("Table 3-style coefficients", tables=[report.format_table3_html(
+            table, caption="ARX coefficients, mean (std) over runs per condition")]))
+    else:
+        labels = np.asarray(runs.conditions, dtype=object)
+        header = ["parameter"] + [f"{c or '(none)'} mean (std)" for c in dict.fromkeys(runs.conditions)]
+        rows = []
+        for k, name in enumerate(summary.param_names):
+            row = [name]
+            for c in dict.fromkeys(runs.conditions):
+                v = summary.params[labels == c, k]
+                row.append(f"{v.mean():.4g} ({v.std(ddof=1):.3g})" if v.size > 1 else f"{v.mean():.4g}")
+            rows.append(row)
+        sections.append(report.Section("Parameters (Table 3 style)", tables=[report.format_table_html(header, rows)]))
+    if document.get("skipped"):
+        sections.append(report.Section("Skipped files", tables=[report.format_table_html(
+            ["file", "reason"], [[s["file"], s["reason"]] for s in document["skipped"]])]))
+    sections += [report.Section("Bode plots per condition", figures=bode),
+                 report.Section("Crossover frequency by condition", figures=strip),
+                 report.Section("Time histories", figures=times)]
+    report.write_html_report(directory, title=f"pvid fit: {summary.model}", sections=sections, results=document)
+
+
+# --------------------------------------------------------------------------- argument parsing and main
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="pvid", description="Pilot-vehicle identification from sampled tracking data.",
+        epilog="exit codes: 0 success, 1 a run did not converge, 2 bad input or options")
+    commands = parser.add_subparsers(dest="command", required=True, metavar="{reproduce,fit}")
+
+    rep = commands.add_parser("reproduce", help="the seed paper's analysis on the embedded simulated data",
+                              description="Run the seed's whole analysis (Hess & Mnich) on the embedded simulated "
+                                          "data: Table 3, crossover per condition with the Wilcoxon test, Bode "
+                                          "figures like Figs. 7-14, an HTML report.")
+    rep.add_argument("--out", required=True, help="folder for the figures, index.html and results.json")
+    rep.add_argument("--seed", type=int, default=0, help="seed of the simulated data (default 0)")
+    rep.add_argument("--oe", action="store_true",
+                     help="also fit the continuous-delay output-error model to every run (slow: minutes)")
+    rep.add_argument("--quiet", action="store_true", help="no progress lines")
+    rep.set_defaults(handler=reproduce_command)
+
+    fit = commands.add_parser(
+        "fit", help="fit a model to every run of a folder of recordings",
+        description="Fit a model to every run and print a summary: per run the crossover frequency wc (rad/s), "
+                    "phase margin (deg), effective delay tau_e (s), the fitted delay tau (s), VAF (%%) and R²; per "
+                    "condition the means and, with two conditions, the Wilcoxon rank-sum test.",
+        epilog="exit codes: 0 success, 1 a run did not converge (unless --allow-unconverged), 2 bad input or options")
+    fit.add_argument("data", nargs="+", metavar="DATA", help="a folder, a glob or files (CSV, NPZ, MAT)")
+    fit.add_argument("--input", required=True, metavar="EXPR", help="input column, or 'a - b' (e.g. 'ref - q')")
+    fit.add_argument("--output", required=True, metavar="EXPR", help="output column, or 'a - b'")
+    fit.add_argument("--forcing", metavar="EXPR", help="forcing-function column (gives Fourier points)")
+    fit.add_argument("--manifest", metavar="FILE", help="CSV with columns file,condition (default: the folder's runs.csv)")
+    fit.add_argument("--columns", metavar="A,B,...", help="names for all columns, when the header is missing or short")
+    fit.add_argument("--dt", type=float, metavar="S", help="sample time in s when the files have no time column")
+    fit.add_argument("--delimiter", metavar="SEP", help="comma, semicolon, tab or whitespace (default: detected)")
+    fit.add_argument("--model", metavar="NAME",
+                     help="arx:1 ... arx:8 (Table 1, least squares), or an output-error model: crossover, "
+                          "crossover-nm, precision, precision-k/s, table1:N (default: crossover-nm, or precision "
+                          "with a plant; arx:8 without the output-error estimator)")
+    fit.add_argument("--delay", default="cubic", metavar="KIND", help="cubic (default), foh, zoh or pade:N")
+    fit.add_argument("--plant-num", metavar="C,...", help="plant Yc numerator, descending powers of s")
+    fit.add_argument("--plant-den", metavar="C,...", help="plant Yc denominator, descending powers of s (1,0 = 1/s)")
+    fit.add_argument("--closed-loop", action="store_true", help="fit the whole loop simulated from the forcing")
+    fit.add_argument("--starts", type=int, default=8, metavar="N", help="starting delays per run (default 8)")
+    fit.add_argument("--json", metavar="FILE", help="write the results as JSON (atomically)")
+    fit.add_argument("--report", metavar="DIR", help="write index.html, figures and results.json into DIR")
+    fit.add_argument("--allow-unconverged", action="store_true", help="exit 0 even when a run did not converge")
+    fit.add_argument("--skip-bad", action="store_true", help="skip bad files (each is listed) instead of stopping")
+    fit.add_argument("--quiet", action="store_true", help="no progress lines")
+    fit.set_defaults(handler=fit_command)
+    return parser
+
+
+def reproduce_command(args) -> int:
+    start = time.perf_counter()
+    results = reproduce(Path(args.out), seed=args.seed, with_oe=args.oe, progress=Progress(not args.quiet))
+    print(f"wrote {len(results['_figures'])} figures, index.html and results.json to {args.out} "
+          f"in {time.perf_counter() - start:.1f} s")
+    return EXIT_OK
+
+
+def main(argv=None) -> int:
+    """Entry point of the ``pvid`` script; returns the exit code."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    from pvid_jax.runs import DataError
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # NaN means of runs without a crossover
+            return args.handler(args)
+    except (DataError, UsageError, FileNotFoundError, ValueError) as error:
+        if os.environ.get("PVID_DEBUG"):
+            raise
+        print(f"pvid {args.command}: error: {_one_line(error)}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print(f"pvid {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

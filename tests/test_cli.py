@@ -1,0 +1,492 @@
+"""End-to-end tests of the ``pvid`` command, each run in a subprocess.
+
+References (none of them the library's own code): scipy.stats.ranksums; the simulation
+truth of pvid_jax.synthetic; an ARX least-squares fit and its w' crossover written here with
+NumPy; the seed loop's analytic crossover; Fourier coefficients of the cphs2017 recordings
+computed here with NumPy; an analytic crossover-model response; the PNG format's header.
+"""
+
+import json
+import os
+import re
+import struct
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.optimize
+import scipy.stats
+
+from pvid_jax import synthetic
+
+# --------------------------------------------------------------------------- helpers
+
+
+def pvid(*args, cwd=None, timeout=300):
+    """Run ``python -m pvid_jax.cli ARGS``; returns the CompletedProcess (text)."""
+    env = {k: v for k, v in os.environ.items() if k != "PVID_DEBUG"}
+    return subprocess.run([sys.executable, "-m", "pvid_jax.cli", *map(str, args)], capture_output=True, text=True,
+                          cwd=cwd, env=env, timeout=timeout)
+
+
+def write_runs(folder: Path, runs, *, manifest=True) -> Path:
+    """One CSV per run (time, e, beta, forcing) and a manifest runs.csv (file,condition)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    for i in range(runs.n_runs):
+        n = int(runs.lengths[i])
+        data = np.column_stack([np.arange(n) * runs.dt, runs.input[i, :n], runs.output[i, :n], runs.forcing[i, :n]])
+        np.savetxt(folder / f"{runs.names[i]}.csv", data, delimiter=",", header="time,e,beta,forcing",
+                   comments="", fmt="%.12g")
+    if manifest:
+        lines = ["file,condition"] + [f"{n}.csv,{c}" for n, c in zip(runs.names, runs.conditions)]
+        (folder / "runs.csv").write_text("\n".join(lines) + "\n")
+    return folder
+
+
+def png_size(path):
+    """(width, height) from the PNG signature and IHDR chunk; asserts the file is complete."""
+    data = Path(path).read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n", f"{path} is not a PNG"
+    assert data[12:16] == b"IHDR"
+    assert data[-8:-4] == b"IEND", f"{path} is truncated"
+    return struct.unpack(">II", data[16:24])
+
+
+def check_report_folder(folder: Path):
+    """index.html shows every PNG of the folder, and each is a real, non-blank image of sensible size."""
+    import matplotlib.image
+
+    page = (folder / "index.html").read_text(encoding="utf-8")
+    shown = set(re.findall(r'<img src="([^"]+)"', page))
+    pngs = {p.name for p in folder.glob("*.png")}
+    assert pngs and shown == pngs
+    for name in pngs:
+        width, height = png_size(folder / name)
+        assert 400 <= width <= 2500 and 300 <= height <= 2500, (name, width, height)
+        image = matplotlib.image.imread(folder / name)
+        assert image.shape[:2] == (height, width)
+        assert image.std() > 0.01, f"{name} is blank"
+    assert 'href="results.json"' in page
+    return json.loads((folder / "results.json").read_text())
+
+
+def arx_least_squares(u, y, n_a, n_b):
+    """y_n = sum a_i y_{n-i} + sum b_i u_{n-i} + B by NumPy least squares -> (a, b, B)."""
+    lag, n = max(n_a, n_b), len(y)
+    columns = [y[lag - i:n - i] for i in range(1, n_a + 1)] + [u[lag - i:n - i] for i in range(1, n_b + 1)]
+    x = np.column_stack(columns + [np.ones(n - lag)])
+    theta = np.linalg.lstsq(x, y[lag:], rcond=None)[0]
+    return theta[:n_a], theta[n_a:n_a + n_b], theta[-1]
+
+
+def first_crossover(response, low=1e-2, high=1e2):
+    """Lowest frequency (rad/s) where |L(j w)| crosses 1: a log grid, then brentq."""
+    grid = np.geomspace(low, high, 20000)
+    log_gain = lambda w: np.log(np.abs(response(np.atleast_1d(w))))
+    values = log_gain(grid)
+    k = np.flatnonzero(np.sign(values[:-1]) != np.sign(values[1:]))[0]
+    return scipy.optimize.brentq(lambda w: log_gain(w)[0], grid[k], grid[k + 1], xtol=1e-12)
+
+
+def arx_w_prime(a, b, dt):
+    """G(z) = sum b_i z^-i / (1 - sum a_i z^-i) read at w' = j nu (z = (1 + j nu T/2)/(1 - j nu T/2))."""
+    def response(nu):
+        zi = (1 - 1j * nu * dt / 2) / (1 + 1j * nu * dt / 2)  # 1/z
+        num = sum(bi * zi ** (i + 1) for i, bi in enumerate(b))
+        return num / (1 - sum(ai * zi ** (i + 1) for i, ai in enumerate(a)))
+    return response
+
+
+def fourier_ratio(x, y, t, omega):
+    """DFT ratio Y/X at omega (rad/s) over the samples given (whole periods)."""
+    basis = np.exp(-1j * np.outer(omega, t))
+    return (basis @ y) / (basis @ x)
+
+
+# --------------------------------------------------------------------------- pvid reproduce
+
+
+@pytest.fixture(scope="module")
+def reproduced(tmp_path_factory):
+    out = tmp_path_factory.mktemp("reproduce") / "report"
+    start = time.perf_counter()
+    result = pvid("reproduce", "--out", out)
+    return result, out, time.perf_counter() - start
+
+
+def test_reproduce_writes_figures_and_report(reproduced):
+    result, out, elapsed = reproduced
+    assert result.returncode == 0, result.stderr
+    assert "Traceback" not in result.stderr
+    # progress lines on stderr, one per stage; the output-error fit is opt-in (--oe)
+    for stage in range(1, 7):
+        assert f"stage {stage}/6" in result.stderr
+    assert "output-error fit skipped (pvid reproduce --oe runs it" in result.stderr
+    assert elapsed < 120, f"pvid reproduce took {elapsed:.0f} s"  # about 15 s on 2 cores
+    names = {p.name for p in out.glob("*.png")}
+    expected = {"fig07_simulated_entry5_none.png", "fig08_simulated_entry8_none.png",
+                "fig09_simulated_entry5_white.png", "fig10_simulated_entry8_white.png",
+                "fig11_arx_5_3g.png", "fig12_arx_8_3g.png", "fig13_arx_5_level.png", "fig14_arx_8_level.png",
+                "crossover_by_condition.png"}
+    assert expected <= names
+    assert any(n.startswith("time_") for n in names)
+    results = check_report_folder(out)
+    assert f"wrote {len(names)} figures, index.html and results.json" in result.stdout
+    assert set(results) >= {"table3", "crossover", "fourier", "simulated", "runs"}
+
+
+def test_reproduce_simulated_loop_matches_analytic_crossover(reproduced):
+    result, out, _ = reproduced
+    # the seed's Yp Yc = 2 e^{-0.15 s}/(((s/10)^2 + 0.04 s + 1) s) (Eqs. 7-8)
+    loop = lambda w: 2 * np.exp(-0.15j * w) / (((1j * w / 10) ** 2 + 0.04j * w + 1) * 1j * w)
+    wc = first_crossover(loop)
+    simulated = json.loads((out / "results.json").read_text())["simulated"]
+    assert simulated["none"]["truth"]["wc"] == pytest.approx(wc, rel=1e-6)
+    for entry in (5, 8):  # noise-free ARX read through w' recovers the crossover (the seed's Figs. 7-8)
+        assert simulated["none"][f"entry{entry}"]["wc"] == pytest.approx(wc, rel=0.015)
+        assert simulated["none"][f"entry{entry}"]["r2"] > 0.999  # the seed: R^2 = 0.999
+    # the Fourier coefficients equal the true loop at the sines (issue 2: 0.05 dB, 0.5 deg)
+    assert simulated["none"]["fourier_max_error_db"] < 0.05 and simulated["none"]["fourier_max_error_deg"] < 0.5
+    assert re.search(r"entry 8\s+no noise\s+1\s+2\.0\d+\s+2\.083", result.stdout)
+
+
+@pytest.fixture(scope="module")
+def campaign_truth():
+    return synthetic.campaign(seed=0)  # the data pvid reproduce analyses (seed 0)
+
+
+def test_reproduce_crossover_and_wilcoxon_against_independent_references(reproduced, campaign_truth):
+    result, out, _ = reproduced
+    runs = campaign_truth
+    results = json.loads((out / "results.json").read_text())
+    labels = np.array(runs.conditions)
+    truth = np.array([t["wc"] for t in runs.truth])
+    ours = np.array(results["crossover"]["arx:8"]["wc"], float)
+    # per run: ARX entry 8 refitted here with NumPy and read through w' by hand
+    independent = []
+    for i in range(runs.n_runs):
+        n = int(runs.lengths[i])
+        a, b, _ = arx_least_squares(runs.input[i, :n], runs.output[i, :n], 3, 3)
+        independent.append(first_crossover(arx_w_prime(a, b, runs.dt)))
+    np.testing.assert_allclose(ours, independent, rtol=1e-5)
+
+    # printed means and p against NumPy and scipy on the per-run values
+    line = re.search(r"ARX entry 8 \(w′\): mean wc ([\d.]+) \(3g\) vs ([\d.]+) \(level\) rad/s, "
+                     r"Wilcoxon rank-sum p = ([\d.e+-]+)", result.stdout)
+    assert line, result.stdout
+    mean_3g, mean_level, p_printed = map(float, line.groups())
+    assert mean_3g == pytest.approx(ours[labels == "3g"].mean(), abs=5e-4)
+    assert mean_level == pytest.approx(ours[labels == "level"].mean(), abs=5e-4)
+    p = scipy.stats.ranksums(ours[labels == "3g"], ours[labels == "level"]).pvalue
+    assert results["crossover"]["arx:8"]["comparison"]["p"] == pytest.approx(p, rel=1e-9)
+    assert p_printed == pytest.approx(p, rel=0.05)  # printed to 2 digits
+    # against the simulation truth: ARX least squares is biased by remnant and gusts
+    # (measured: +12 % for 3g, 0 % for level), so 15 %; the conditions differ as in truth
+    assert mean_3g == pytest.approx(truth[labels == "3g"].mean(), rel=0.15)
+    assert mean_level == pytest.approx(truth[labels == "level"].mean(), rel=0.15)
+    assert p < 0.01 and scipy.stats.ranksums(truth[labels == "3g"], truth[labels == "level"]).pvalue < 0.01
+    true_means = results["crossover"]["truth"]["per_condition"]
+    assert true_means["3g"]["wc_mean"] == pytest.approx(truth[labels == "3g"].mean(), rel=1e-9)
+    assert re.search(rf"3g\s+33\s+{truth[labels == '3g'].mean():.4g}\s", result.stdout)
+
+
+def test_reproduce_table3_and_fourier_frequencies(reproduced, campaign_truth):
+    result, out, _ = reproduced
+    runs = campaign_truth
+    results = json.loads((out / "results.json").read_text())
+    labels = np.array(runs.conditions)
+    for entry, order in ((5, 2), (8, 3)):
+        fits = [arx_least_squares(runs.input[i], runs.output[i], order, order) for i in range(runs.n_runs)]
+        for condition in ("3g", "level"):
+            rows = [f for f, c in zip(fits, labels) if c == condition]
+            table = results["table3"][str(entry)][condition]
+            assert table["n"] == len(rows)
+            np.testing.assert_allclose(table["mean"]["a"], np.mean([f[0] for f in rows], axis=0), rtol=1e-6)
+            np.testing.assert_allclose(table["std"]["b"], np.std([f[1] for f in rows], axis=0, ddof=1), rtol=1e-5)
+            assert table["mean"]["B"] == pytest.approx(np.mean([f[2] for f in rows]), rel=1e-5, abs=1e-9)
+    assert "Table 3: least-squares identification" in result.stdout
+    assert re.search(r"^a1\s+\|\s+\S+\s+1\.50\s", result.stdout, re.M)  # the seed's 1.50 printed beside ours
+    # the Fourier points sit at the forcing's true (drifting, rms 3 %) frequencies
+    found = np.array(results["fourier"]["frequencies_rad_s"], float)
+    assert found.size >= 4
+    nearest = np.min(np.abs(found[:, None] / synthetic.FLIGHT_FREQUENCIES[None, :] - 1), axis=1)
+    assert np.all(nearest < 0.03), found
+
+
+# --------------------------------------------------------------------------- pvid fit on simulated CSV files
+
+
+@pytest.fixture(scope="module")
+def clean_campaign():
+    # remnant and gusts off: ARX then recovers the true crossover (with them it is biased, up to 40 % per run)
+    return synthetic.campaign(n_3g=3, n_level=3, remnant=False, gusts=False)
+
+
+@pytest.fixture(scope="module")
+def campaign_folder(tmp_path_factory, clean_campaign):
+    return write_runs(tmp_path_factory.mktemp("fit") / "runs", clean_campaign)
+
+
+def test_fit_json_document_and_report(campaign_folder, clean_campaign, tmp_path):
+    runs = clean_campaign
+    json_path, report_dir = tmp_path / "out" / "fit.json", tmp_path / "report"
+    result = pvid("fit", campaign_folder, "--input", "e", "--output", "beta", "--forcing", "forcing",
+                  "--model", "arx:8", "--json", json_path, "--report", report_dir)
+    assert result.returncode == 0, result.stderr
+    assert result.stderr == ""  # a short batch prints no progress
+    document = json.loads(json_path.read_text())
+    assert set(document) >= {"runs", "conditions", "comparison", "settings", "version", "skipped"}
+    assert [r["file"] for r in document["runs"]] == [f"{n}.csv" for n in runs.names]
+    assert [r["condition"] for r in document["runs"]] == list(runs.conditions)
+    truth = np.array([t["wc"] for t in runs.truth])
+    for record, true_wc in zip(document["runs"], truth):
+        assert set(record) >= {"file", "condition", "converged", "params", "stderr", "tau", "wc",
+                               "phase_margin_deg", "tau_e", "vaf", "r2"}
+        assert record["converged"] is True
+        assert list(record["params"]) == ["a1", "a2", "a3", "b1", "b2", "b3", "B"] == list(record["stderr"])
+        assert record["tau"] is None  # ARX has no delay parameter
+        assert record["wc"] == pytest.approx(true_wc, rel=0.02)  # measured: within 0.9 %
+        assert 99.9 < record["vaf"] <= 100 and 0.999 < record["r2"] <= 1
+    # coefficients against a NumPy least-squares fit of the same file
+    data = np.loadtxt(campaign_folder / "3g_01.csv", delimiter=",", skiprows=1)
+    a, b, bias = arx_least_squares(data[:, 1], data[:, 2], 3, 3)
+    params = document["runs"][0]["params"]
+    np.testing.assert_allclose([params[k] for k in ("a1", "a2", "a3", "b1", "b2", "b3")], [*a, *b], rtol=1e-6)
+    wc = np.array([r["wc"] for r in document["runs"]])
+    labels = np.array(runs.conditions)
+    for condition, stats in document["conditions"].items():
+        assert stats["n"] == 3
+        assert stats["wc_mean"] == pytest.approx(wc[labels == condition].mean(), rel=1e-12)
+        assert stats["wc_std"] == pytest.approx(wc[labels == condition].std(ddof=1), rel=1e-12)
+        assert "tau_e_mean" in stats
+    reference = scipy.stats.ranksums(wc[labels == "3g"], wc[labels == "level"])
+    comparison = document["comparison"]
+    assert comparison["test"] == "wilcoxon-rank-sum" and comparison["conditions"] == ["3g", "level"]
+    assert comparison["statistic"] == pytest.approx(reference.statistic, rel=1e-12)
+    assert comparison["p"] == pytest.approx(reference.pvalue, rel=1e-12)
+    settings = document["settings"]
+    assert settings["model"] == "arx:8" and settings["input"] == "e" and settings["forcing"] == "forcing"
+    assert settings["dt_s"] == pytest.approx(runs.dt, rel=1e-9)
+    assert isinstance(document["version"], str) and document["version"]
+    # the terminal summary: a row per run, the means, the test
+    for name in runs.names:
+        assert re.search(rf"^{name}\.csv\s+(3g|level)\s+yes\s", result.stdout, re.M)
+    assert f"p = {reference.pvalue:.3g}" in result.stdout
+    check_report_folder(report_dir)
+    names = {p.name for p in report_dir.glob("*.png")}
+    assert {"bode_arx_8_3g.png", "bode_arx_8_level.png", "crossover_by_condition.png"} <= names
+    assert sum(n.startswith("time_") for n in names) == runs.n_runs
+
+
+def test_fit_output_error_crossover_model_recovers_analytic_truth(tmp_path):
+    # y = wc/s e^{-tau s} e exactly: e a sum of sines, y its delayed, scaled integral
+    dt, n = 0.05, 1200
+    t = np.arange(n) * dt
+    omega = np.array([0.35, 0.9, 1.7, 2.9, 4.6])
+    truth = {"a.csv": (1.5, 0.2), "b.csv": (2.5, 0.3)}
+    rng = np.random.default_rng(1)
+    for name, (wc, tau) in truth.items():
+        phase = rng.uniform(0, 2 * np.pi, omega.size)
+        e = np.sin(np.outer(t, omega) + phase) @ (1 / omega)
+        y = -wc * np.cos(np.outer(t - tau, omega) + phase) @ (1 / omega**2) + 0.1
+        np.savetxt(tmp_path / name, np.column_stack([t, e, y]), delimiter=",", header="time,e,y", comments="",
+                   fmt="%.12g")
+    json_path = tmp_path / "oe.json"
+    result = pvid("fit", tmp_path / "a.csv", tmp_path / "b.csv", "--input", "e", "--output", "y",
+                  "--model", "crossover", "--starts", "2", "--json", json_path)
+    assert result.returncode == 0, result.stderr
+    document = json.loads(json_path.read_text())
+    for record in document["runs"]:
+        wc, tau = truth[record["file"]]
+        assert record["converged"] is True
+        assert record["params"]["wc"] == pytest.approx(wc, rel=0.01)
+        assert record["tau"] == pytest.approx(tau, abs=0.01)
+        # invariants of wc/s e^{-tau s}: |L| = 1 at wc, PM = 90 deg - wc tau, tau_e = tau
+        assert record["wc"] == pytest.approx(record["params"]["wc"], rel=1e-6)
+        assert record["phase_margin_deg"] == pytest.approx(90 - np.degrees(record["wc"] * record["tau"]), abs=1e-3)
+        assert record["tau_e"] == pytest.approx(record["tau"], rel=1e-4)
+        assert 99.0 < record["vaf"] <= 100.0  # percent, as for ARX
+    assert document["settings"]["starts"] == 2 and document["settings"]["model"] == "crossover"
+
+
+# --------------------------------------------------------------------------- bad input
+
+
+def _bad_files(folder: Path, runs):
+    """One bad CSV per case, made from the first clean run; returns {case: file}."""
+    n = int(runs.lengths[0])
+    clean = np.column_stack([np.arange(n) * runs.dt, runs.input[0, :n], runs.output[0, :n], runs.forcing[0, :n]])
+    folder.mkdir(parents=True, exist_ok=True)
+
+    def save(name, data):
+        np.savetxt(folder / name, data, delimiter=",", header="time,e,beta,forcing", comments="", fmt="%.12g")
+        return folder / name
+
+    x = clean.copy(); x[100, 2] = np.nan
+    files = {"nan": save("nan.csv", x)}
+    x = clean.copy(); x[200, 1] = np.inf
+    files["inf"] = save("inf.csv", x)
+    files["gap"] = save("gap.csv", np.delete(clean, 300, axis=0))
+    files["short"] = save("short.csv", clean[:16])
+    x = clean.copy(); x[:, 1] = 0.25
+    files["constant"] = save("constant.csv", x)
+    x = clean.copy(); x[:, 0] = np.round(x[:, 0], 3)  # a spreadsheet re-save
+    files["rounded"] = save("rounded.csv", x)
+    files["clean"] = save("clean.csv", clean)
+    return files
+
+
+BAD_CASES = {
+    "missing file": (["{dir}/nope.csv", "--input", "e", "--output", "beta", "--model", "arx:8"],
+                     "pvid fit: error: {dir}/nope.csv: file or folder not found; check the path"),
+    "unknown column": (["{clean}", "--input", "err", "--output", "beta", "--model", "arx:8"],
+                       "pvid fit: error: clean.csv: no column 'err' (input 'err'); available columns: time, e, beta, "
+                       "forcing. input, output and forcing are each a column name or a difference 'a - b' of two; "
+                       "check the spelling, or name the columns with --columns"),
+    "NaN": (["{nan}", "--input", "e", "--output", "beta", "--model", "arx:8"],
+            "pvid fit: error: nan.csv: column 'beta' (output 'beta') is NaN at sample 100 (line 102) "
+            "(1 non-finite sample(s) in all); remove or fill the bad samples"),
+    "inf": (["{inf}", "--input", "e", "--output", "beta", "--model", "arx:8"],
+            "pvid fit: error: inf.csv: column 'e' (input 'e') is inf at sample 200 (line 202) "
+            "(1 non-finite sample(s) in all); remove or fill the bad samples"),
+    "non-uniform time": (["{gap}", "--input", "e", "--output", "beta", "--model", "arx:8"],
+                         "pvid fit: error: gap.csv: column 'time' (time) is not uniform: the step to sample 300 "
+                         "(line 302) is 0.166666667 s, 99.8 % from the mean step 0.0834147135 s (allowed 0.1 %); "
+                         "resample the run to a uniform time or fill the gap."),
+    "too short for the model": (["{short}", "--input", "e", "--output", "beta", "--model", "arx:8"],
+                                "pvid fit: error: short.csv: columns 'e' (input) and 'beta' (output) have 16 "
+                                "samples; the model arx:8 needs at least 17. Give longer runs or a smaller model"),
+    "constant input": (["{constant}", "--input", "e", "--output", "beta", "--model", "arx:8"],
+                       "pvid fit: error: constant.csv: input 'e' is constant (every sample = 0.25); there is "
+                       "nothing to identify: choose a column that varies"),
+    "zero plant denominator": (["{clean}", "--input", "e", "--output", "beta", "--model", "arx:8",
+                                "--plant-num", "1", "--plant-den", "0,0"],
+                               "pvid fit: error: --plant-den '0,0': the plant denominator is zero; give its "
+                               "coefficients in descending powers of s, e.g. --plant-den 1,0 for 1/s"),
+    "unknown model": (["{clean}", "--input", "e", "--output", "beta", "--model", "arx:9"],
+                      "pvid fit: error: --model 'arx:9' is unknown; choose one of: arx:1, arx:2, arx:3, arx:4, "
+                      "arx:5, arx:6, arx:7, arx:8, crossover, crossover-nm, precision, precision-k/s, table1:1, "
+                      "table1:2, table1:3, table1:4, table1:5, table1:6, table1:7, table1:8"),
+    "rounded time": (["{rounded}", "--input", "e", "--output", "beta", "--model", "arx:8"],
+                     "pvid fit: error: rounded.csv: column 'time' (time) is not uniform: the step to sample 194 "
+                     "(line 196) is 0.084 s, 0.8 % from the mean step 0.0833336585 s (allowed 0.1 %); resample "
+                     "the run to a uniform time or fill the gap. The time values look rounded to 3 decimal(s) "
+                     "(e.g. by a spreadsheet re-save); re-export them with more digits, or pass --dt (the true "
+                     "sample time in s) to check the time column against k*dt within that rounding"),
+}
+
+
+@pytest.fixture(scope="module")
+def bad_results(tmp_path_factory, clean_campaign):
+    """Every bad case run at once (they are independent): {case: (result, folder)}."""
+    folder = tmp_path_factory.mktemp("bad")
+    files = {k: str(v) for k, v in _bad_files(folder, clean_campaign).items()}
+    argv = {case: [a.format(dir=folder, **files) for a in args] for case, (args, _) in BAD_CASES.items()}
+    argv["rounded time, --dt given"] = argv["rounded time"] + ["--dt", repr(clean_campaign.dt)]
+    with ThreadPoolExecutor(max_workers=3) as pool:
+        futures = {case: pool.submit(pvid, "fit", *args) for case, args in argv.items()}
+    return {case: future.result() for case, future in futures.items()}, folder
+
+
+@pytest.mark.parametrize("case", list(BAD_CASES))
+def test_fit_bad_input_gives_one_clear_line(bad_results, case):
+    results, folder = bad_results
+    result = results[case]
+    expected = BAD_CASES[case][1].format(dir=folder)
+    assert result.returncode == 2
+    assert "Traceback" not in result.stderr
+    assert result.stderr.splitlines() == [expected]
+    assert result.stdout == ""
+
+
+def test_fit_rounded_time_is_accepted_with_dt(bad_results):
+    result = bad_results[0]["rounded time, --dt given"]
+    assert result.returncode == 0, result.stderr
+    assert re.search(r"^rounded\.csv\s+yes\s", result.stdout, re.M)
+
+
+def test_fit_skip_bad_lists_every_skipped_file(campaign_folder, tmp_path):
+    folder = tmp_path / "mixed"
+    folder.mkdir()
+    for name in ("3g_01.csv", "3g_02.csv", "level_01.csv", "level_02.csv"):
+        (folder / name).write_bytes((campaign_folder / name).read_bytes())
+    text = (campaign_folder / "3g_03.csv").read_text().splitlines()
+    text[50] = text[50].split(",")[0] + ",nan,0,0"
+    (folder / "3g_03.csv").write_text("\n".join(text) + "\n")
+    (folder / "level_03.csv").write_text("\n".join((campaign_folder / "level_03.csv").read_text().splitlines()[:10]))
+    (folder / "runs.csv").write_text("file,condition\n" + "".join(
+        f"{n}_0{k}.csv,{n}\n" for n in ("3g", "level") for k in (1, 2, 3)))
+    json_path = tmp_path / "mixed.json"
+    result = pvid("fit", folder, "--input", "e", "--output", "beta", "--model", "arx:8", "--skip-bad",
+                  "--json", json_path)
+    assert result.returncode == 0, result.stderr
+    lines = result.stderr.splitlines()
+    assert lines == [
+        "pvid fit: skipped 3g_03.csv: column 'e' (input 'e') is NaN at sample 49 (line 51) (1 non-finite sample(s) "
+        "in all); remove or fill the bad samples",
+        "pvid fit: skipped level_03.csv: has 9 samples; at least 16 are needed. Use a longer run",
+        "pvid fit: 2 file(s) skipped (--skip-bad); 4 run(s) fitted",
+    ]
+    document = json.loads(json_path.read_text())
+    assert [s["file"] for s in document["skipped"]] == ["3g_03.csv", "level_03.csv"]
+    assert [r["file"] for r in document["runs"]] == ["3g_01.csv", "3g_02.csv", "level_01.csv", "level_02.csv"]
+    # without --skip-bad the same folder stops with one line naming the first bad file and counting the rest
+    result = pvid("fit", folder, "--input", "e", "--output", "beta", "--model", "arx:8")
+    assert result.returncode == 2 and len(result.stderr.splitlines()) == 1
+    assert result.stderr.startswith("pvid fit: error: 3g_03.csv: column 'e' (input 'e') is NaN")
+    assert "(and 1 more bad file(s): level_03.csv; --skip-bad skips bad files and lists them)" in result.stderr
+
+
+# --------------------------------------------------------------------------- real recordings (cphs2017)
+
+FO_PRIMES = np.array([2, 3, 5, 7, 11, 13, 17, 19, 23, 29, 31])
+SO_PRIMES = np.array([2, 3, 5, 7, 11, 13, 17])
+
+
+def _fourier_crossover(x, plant, primes):
+    """Crossover of Yp Yc from the Fourier ratio U/E at the excited sines over t = 5..45 s (README)."""
+    t, e, u = x[:, 0], x[:, 2] - x[:, 5], x[:, 3]
+    keep = (t >= 5 - 1e-9) & (t < 45 - 1e-9)
+    omega = 2 * np.pi * 0.05 * primes
+    log_gain = np.log(np.abs(fourier_ratio(e[keep], u[keep], t[keep], omega) * plant(1j * omega)))
+    k = np.flatnonzero((log_gain[:-1] > 0) & (log_gain[1:] <= 0))[0]
+    fraction = log_gain[k] / (log_gain[k] - log_gain[k + 1])
+    return float(np.exp(np.log(omega[k]) + fraction * np.log(omega[k + 1] / omega[k])))
+
+
+@pytest.mark.parametrize("kind", ["fo", "so"])
+def test_fit_real_recordings(cphs_dir, tmp_path, kind):
+    files = sorted(cphs_dir.glob(f"dp/*_{kind}_*p2a1_*.csv")) + sorted(cphs_dir.glob(f"ef/*_{kind}_*p2a1_*.csv"))
+    assert len(files) == 4
+    columns = "time,realtime,ref,inp,dis,q" + (",dq" if kind == "so" else "")
+    plant_den = "1,0" if kind == "fo" else "1,1,0"
+    json_path = tmp_path / "real.json"
+    result = pvid("fit", *files, "--input", "ref - q", "--output", "inp", "--columns", columns,
+                  "--plant-num", "1", "--plant-den", plant_den, "--model", "arx:8", "--json", json_path)
+    assert result.returncode == 0, result.stderr
+    document = json.loads(json_path.read_text())
+    assert [r["file"] for r in document["runs"]] == [f"{f.parent.name}/{f.name}" for f in files]
+    assert document["settings"]["plant"] == {"num": [1.0], "den": [float(v) for v in plant_den.split(",")]}
+    plant = (lambda s: 1 / s) if kind == "fo" else (lambda s: 1 / (s * (s + 1)))
+    for record, path in zip(document["runs"], files):
+        data = np.loadtxt(path, delimiter=",", comments="#")
+        assert record["converged"] is True and record["samples"] == len(data)  # every row, none dropped
+        assert 1.0 < record["wc"] < 8.0 and 0 < record["phase_margin_deg"] < 90
+        # the non-parametric reference of the README: measured within 12 %
+        reference = _fourier_crossover(data, plant, FO_PRIMES if kind == "fo" else SO_PRIMES)
+        assert record["wc"] == pytest.approx(reference, rel=0.2)
+
+
+def test_fit_real_so_file_without_columns_names_the_fix(cphs_dir):
+    path = sorted(cphs_dir.glob("dp/*_so_*.csv"))[0]
+    result = pvid("fit", path, "--input", "ref - q", "--output", "inp", "--model", "arx:8")
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    assert result.stderr.splitlines() == [
+        f"pvid fit: error: {path.name}: the header (line 11: '# time,realtime,ref,inp,dis,state...') has 6 names but "
+        "the rows have 7 values (line 12) (the header's last name 'state...' seems to stand for 2 columns); columns "
+        "are never shifted or dropped: pass --columns with 7 names, e.g. --columns "
+        "time,realtime,ref,inp,dis,state1,state2"]
