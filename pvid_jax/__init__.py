@@ -9,25 +9,32 @@ configuration is never changed.
 from pvid_jax.runs import DataError, Runs
 
 # signals
-# from pvid_jax.signals import TABLE2, SumOfSines, detect_frequencies, sum_of_sines
+from pvid_jax.signals import TABLE2, DetectedSines, SumOfSines, detect_frequencies, sum_of_sines
 
 # loading
-# from pvid_jax.loading import load_runs
+from pvid_jax.loading import SkippedFile, SkippedFilesWarning, load_runs, load_runs_report
 
 # synthetic
 # from pvid_jax import synthetic
 
 # sampled-data conversion
-# from pvid_jax.sampled import ...
+from pvid_jax.sampled import TABLE1, Table1Entry, freqresp, table1, w_prime, w_prime_frequency, zoh
 
 # arx
-# from pvid_jax.arx import ArxFit, ArxModel, arx_model, fit_arx
+from pvid_jax.arx import ArxFit, ArxModel, arx_model, fit_arx
 
 # fourier
-# from pvid_jax.fourier import fourier_coefficients
+from pvid_jax.fourier import FourierResult, fourier_coefficients
 
 # analysis
-# from pvid_jax.analysis import compare_conditions, crossover, fit_crossover_model, linear_correlation
+from pvid_jax.analysis import (
+    compare_conditions,
+    crossover,
+    crossover_of,
+    fit_crossover_model,
+    linear_correlation,
+    linear_correlation_coherence,
+)
 
 # output error
 # from pvid_jax.oe import OEFit, fit_oe

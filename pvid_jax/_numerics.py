@@ -14,9 +14,14 @@ from collections.abc import Iterator
 
 import jax
 
+try:  # public since jax 0.7; older releases keep it in jax.experimental
+    _enable_x64 = jax.enable_x64
+except AttributeError:  # pragma: no cover
+    from jax.experimental import enable_x64 as _enable_x64
+
 
 @contextlib.contextmanager
 def float64() -> Iterator[None]:
     """Run the enclosed JAX code in float64, leaving the global setting as it was."""
-    with jax.enable_x64(True):
+    with _enable_x64(True):
         yield
