@@ -15,7 +15,7 @@ from pvid_jax.signals import TABLE2, DetectedSines, SumOfSines, detect_frequenci
 from pvid_jax.loading import SkippedFile, SkippedFilesWarning, load_runs, load_runs_report
 
 # synthetic
-# from pvid_jax import synthetic
+from pvid_jax import synthetic
 
 # sampled-data conversion
 from pvid_jax.sampled import TABLE1, Table1Entry, freqresp, table1, w_prime, w_prime_frequency, zoh
@@ -37,6 +37,7 @@ from pvid_jax.analysis import (
 )
 
 # output error
-# from pvid_jax.oe import OEFit, fit_oe
+from pvid_jax.oe import FittedModel, OEFit, fit_oe
+from pvid_jax.models import Model, get_model, rational_model
 
 __version__ = "0.1.0"
