@@ -26,7 +26,7 @@ from pvid_jax.runs import DataError, Runs
 __all__ = ["FittedModel", "OEFit", "fit_oe"]
 
 _HOLDS = ("zoh", "foh", "cubic")
-_SOLVERS = ("lm", "gauss-newton", "dogleg", "bfgs", "lbfgs", "adam")
+_SOLVERS = ("lm", "optimistix-lm", "gauss-newton", "dogleg", "bfgs", "lbfgs", "adam")
 _RESULT_NAMES = tuple(optx.RESULTS._name_to_item)  # successful, max_steps_reached, ...
 
 DEFAULT_DELAY_RANGE = (0.03, 0.6)
@@ -263,7 +263,7 @@ def _residual(z, data, cfg):
 
 
 def _make_solver(solver: str, rtol: float, atol: float):
-    if solver == "lm":
+    if solver == "optimistix-lm":
         return optx.LevenbergMarquardt(rtol=rtol, atol=atol)
     if solver == "gauss-newton":
         return optx.GaussNewton(rtol=rtol, atol=atol)
@@ -287,7 +287,55 @@ def _result_code(result):
     return code
 
 
+def _levenberg_marquardt(z0, data, cfg, max_steps, rtol, atol):
+    """Levenberg-Marquardt on one run and start, stopping on the relative cost decrease.
+
+    Marquardt's scaling (damping lam·diag(JᵀJ)), lam divided by 3 on an accepted step and
+    multiplied by 4 on a rejected one. Converged when an accepted step lowers the cost by
+    less than ``rtol`` relative (or the cost is below ``atol``), or when the damped step has
+    shrunk below ``rtol`` of the parameters without lowering the cost. A parameter running
+    off along a flat valley (a lead time constant going to 0 under its exp transform) then
+    stops instead of crawling to the step limit; it is reported by the correlation report.
+    """
+    residual = lambda z: _residual(z, data, cfg)
+    eye = jnp.eye(z0.shape[0], dtype=z0.dtype)
+
+    def cost_of(z):
+        r = residual(z)
+        c = jnp.sum(r**2)
+        return jnp.where(jnp.isfinite(c), c, jnp.inf)
+
+    def body(state):
+        z, cost, lam, _, steps = state
+        r = residual(z)
+        J = jax.jacfwd(residual)(z)
+        H = J.T @ J
+        g = J.T @ r
+        scale = jnp.diag(H) + 1e-12 * jnp.max(jnp.diag(H)) + 1e-300
+        step = -jnp.linalg.solve(H + lam * jnp.diag(scale) + 1e-14 * jnp.max(scale) * eye, g)
+        trial = z + step
+        trial_cost = cost_of(trial)
+        accept = trial_cost < cost
+        decrease = (cost - trial_cost) / jnp.maximum(cost, 1e-300)
+        tiny_step = jnp.max(jnp.abs(step)) <= rtol * (1.0 + jnp.max(jnp.abs(z)))
+        done = (accept & (decrease < rtol) & (lam <= 1.0)) | (trial_cost < atol) | (~accept & tiny_step)
+        z = jnp.where(accept, trial, z)
+        cost = jnp.where(accept, trial_cost, cost)
+        lam = jnp.clip(jnp.where(accept, lam / 3.0, lam * 4.0), 1e-12, 1e12)
+        return z, cost, lam, done, steps + 1
+
+    def cond(state):
+        return ~state[3] & (state[4] < max_steps)
+
+    init = (z0, cost_of(z0), jnp.asarray(1e-3, z0.dtype), jnp.asarray(False), jnp.asarray(0))
+    z, cost, _, done, steps = jax.lax.while_loop(cond, body, init)
+    code = jnp.where(done, _RESULT_NAMES.index("successful"), _RESULT_NAMES.index("nonlinear_max_steps_reached"))
+    return z, cost, code.astype(jnp.int32), steps
+
+
 def _solve_one(z0, data, cfg, solver, max_steps, rtol, atol):
+    if solver == "lm":
+        return _levenberg_marquardt(z0, data, cfg, max_steps, rtol, atol)
     fn = lambda z, args: _residual(z, args, cfg)
     sol = optx.least_squares(fn, _make_solver(solver, rtol, atol), z0, args=data, max_steps=max_steps,
                              throw=False, options={"jac": "fwd"})
