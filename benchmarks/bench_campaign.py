@@ -128,7 +128,10 @@ def main():
     burn_in = fit.settings["burn_in_samples"]
     n_peer = min(args.peer_runs, runs.n_runs)
     start = time.perf_counter()
-    peer = [_peer_fit_run(runs.input[i], runs.output[i], starts[i], burn_in)[0] for i in range(n_peer)]
+    peer = []
+    for i in range(n_peer):
+        peer.append(_peer_fit_run(runs.input[i], runs.output[i], starts[i], burn_in)[0])
+        print(f"  peer run {i + 1}/{n_peer}: {time.perf_counter() - start:.1f} s so far", flush=True)
     peer_measured = time.perf_counter() - start
     peer_s = peer_measured * runs.n_runs / n_peer
     peer_err = _crossover_errors(peer, runs.truth[:n_peer])
