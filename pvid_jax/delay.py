@@ -299,7 +299,7 @@ def _propagate(Phi, drive, x0, propagation):
     raise ValueError(f"Unknown propagation {propagation!r}; it must be one of ['scan', 'associative', 'fft']")
 
 
-def forced_response(disc: DelayedDiscrete, u, *, propagation: str = "scan"):
+def forced_response(disc: DelayedDiscrete, u, *, propagation: str = "scan", free=None):
     """Output due to the input alone (x_0 = 0), ``[samples]``.
 
     The driving terms w_k = Σ_j Γ_j u_{k-lag-j} are one gather and one matrix product;
@@ -311,6 +311,7 @@ def forced_response(disc: DelayedDiscrete, u, *, propagation: str = "scan"):
     Args:
         disc: from :func:`discretize`.
         u: ``[samples]`` input samples at k·dt.
+        free: for ``"fft"``, :func:`free_response` of ``disc`` when the caller has it already.
     """
     u = jnp.asarray(u, dtype=disc.Phi.dtype)
     if u.ndim != 1:
@@ -319,7 +320,8 @@ def forced_response(disc: DelayedDiscrete, u, *, propagation: str = "scan"):
     n_samples = u.shape[0]
     if propagation == "fft":
         # C x_k = Σ_{i<k} C Φ^{k-1-i} w_i: a causal convolution, lagged by one sample.
-        impulse = free_response(disc, n_samples) @ disc.Gamma.T  # [samples, taps]
+        free = free_response(disc, n_samples) if free is None else free
+        impulse = free @ disc.Gamma.T  # [samples, taps]
         size = 1 << int(2 * n_samples - 1).bit_length()
         spectrum = jnp.fft.rfft(impulse, size, axis=0) * jnp.fft.rfft(shifted, size, axis=0)
         convolved = jnp.fft.irfft(jnp.sum(spectrum, axis=1), size)[: n_samples - 1]
@@ -373,6 +375,13 @@ def simulate(disc: DelayedDiscrete, u, x0, *, propagation: str = "scan"):
     return states @ disc.C + shifted @ disc.D_taps
 
 
+def pade_coefficients(order: int) -> np.ndarray:
+    """c_k = (2N - k)! N! / ((2N)! k! (N - k)!), k = 0..N: D(σ) = Σ c_k σ^k of :func:`pade` (NumPy)."""
+    return np.array([math.factorial(2 * order - k) * math.factorial(order)
+                     / (math.factorial(2 * order) * math.factorial(k) * math.factorial(order - k))
+                     for k in range(order + 1)])
+
+
 def pade(tau, order: int):
     """[order/order] Padé approximant of the delay e^{-tau s}: ``(num, den)``.
 
@@ -395,13 +404,7 @@ def pade(tau, order: int):
     order = int(order)
     tau = jnp.asarray(tau, dtype=jnp.result_type(tau, float))
     k = np.arange(order + 1)
-    c = np.array(
-        [
-            math.factorial(2 * order - i) * math.factorial(order)
-            / (math.factorial(2 * order) * math.factorial(i) * math.factorial(order - i))
-            for i in k
-        ]
-    )
+    c = pade_coefficients(order)
     # Powers by products, not tau ** k, so the gradient at tau = 0 is finite.
     powers = [jnp.ones_like(tau)]
     for _ in range(order):

@@ -19,7 +19,7 @@ import optimistix as optx
 
 from pvid_jax import _noise, _uncertainty
 from pvid_jax._numerics import float64
-from pvid_jax.delay import discretize, forced_response, free_response
+from pvid_jax.delay import discretize, forced_response, free_response, pade_coefficients
 from pvid_jax.models import Model, get_model
 from pvid_jax.runs import DataError, Runs
 
@@ -87,29 +87,33 @@ def _parse_delay(delay) -> tuple[str, int]:
 # ---------------------------------------------------------------------------------------------
 
 
+def _companion(num, den):
+    """Controllable canonical form (NumPy) of a proper (num, den), descending powers of s."""
+    num = np.asarray(num, float)
+    den = np.asarray(den, float)
+    num, den = num / den[0], den / den[0]
+    n = len(den) - 1
+    num = np.concatenate([np.zeros(n + 1 - len(num)), num])
+    direct = num[0]
+    A = np.zeros((n, n))
+    A[0, :] = -den[1:]
+    A[1:, :-1] = np.eye(n - 1)
+    B = np.zeros(n)
+    if n:
+        B[0] = 1.0
+    C = (num - direct * den)[1:]
+    return A, B, C, float(direct)
+
+
 @functools.lru_cache(maxsize=None)
 def _pade_sigma(order: int):
     """Constant, balanced realisation of the Padé approximant Q(σ) ≈ e^{-σ} (σ = tau·s)."""
     import scipy.linalg
 
-    # D(σ) = Σ c_k σ^k, N(σ) = D(-σ); numpy here, since this may first run inside a trace.
-    c = np.array([math.factorial(2 * order - k) * math.factorial(order)
-                  / (math.factorial(2 * order) * math.factorial(k) * math.factorial(order - k))
-                  for k in range(order + 1)])
-    den = c[::-1] / c[-1]
-    num = (c * (-1.0) ** np.arange(order + 1))[::-1] / c[-1]
-    n = order
-    A = np.zeros((n, n))
-    A[0, :] = -den[1:]
-    A[1:, :-1] = np.eye(n - 1)
-    B = np.zeros(n)
-    B[0] = 1.0
-    direct = num[0]
-    C = (num - direct * den)[1:]
-    _, (scaling, permutation) = scipy.linalg.matrix_balance(A, separate=True, permute=False)
-    T = np.diag(scaling)
-    Ti = np.diag(1.0 / scaling)
-    return Ti @ A @ T, Ti @ B, C @ T, float(direct)
+    c = pade_coefficients(order)  # NumPy: this may first run inside a trace
+    A, B, C, direct = _companion((c * (-1.0) ** np.arange(order + 1))[::-1], c[::-1])
+    _, (scaling, _) = scipy.linalg.matrix_balance(A, separate=True, permute=False)
+    return A * (1.0 / scaling)[:, None] * scaling[None, :], B / scaling, C * scaling, direct
 
 
 def _pade_state_space(tau, order: int):
@@ -132,20 +136,9 @@ def _series(first, second):
 
 def _tf_state_space(num, den):
     """Controllable canonical form of a proper (num, den) given as Python tuples (constant)."""
-    num = np.asarray(num, float)
-    den = np.asarray(den, float)
-    num, den = num / den[0], den / den[0]
-    n = len(den) - 1
-    num = np.concatenate([np.zeros(n + 1 - len(num)), num])
-    direct = num[0]
-    if n == 0:
+    A, B, C, direct = _companion(num, den)
+    if A.shape[0] == 0:
         return jnp.array([[-1.0]]), jnp.zeros(1), jnp.zeros(1), jnp.asarray(direct)
-    A = np.zeros((n, n))
-    A[0, :] = -den[1:]
-    A[1:, :-1] = np.eye(n - 1)
-    B = np.zeros(n)
-    B[0] = 1.0
-    C = (num - direct * den)[1:]
     return jnp.asarray(A), jnp.asarray(B), jnp.asarray(C), jnp.asarray(direct)
 
 
@@ -228,8 +221,8 @@ def _evaluate(z, data, cfg: _Config):
     targets, bases = [], []
     for c in range(channels):
         disc = unit._replace(C=C_out[c], D_taps=D_out[c] * unit.D_taps)
-        forced = forced_response(disc, drive, propagation="fft")
         free = free_response(disc, n_samples)
+        forced = forced_response(disc, drive, propagation="fft", free=free)
         bias = jnp.zeros((n_samples, channels)).at[:, c].set(1.0)
         targets.append(data["y"][c] - forced)
         bases.append(jnp.concatenate([free, bias], axis=1))
@@ -300,35 +293,36 @@ def _levenberg_marquardt(z0, data, cfg, max_steps, rtol, atol):
     residual = lambda z: _residual(z, data, cfg)
     eye = jnp.eye(z0.shape[0], dtype=z0.dtype)
 
-    def cost_of(z):
-        r = residual(z)
+    def cost_of(r):
         c = jnp.sum(r**2)
         return jnp.where(jnp.isfinite(c), c, jnp.inf)
 
     def body(state):
-        z, cost, lam, _, steps = state
-        r = residual(z)
+        z, r, cost, lam, _, steps = state
         J = jax.jacfwd(residual)(z)
         H = J.T @ J
         g = J.T @ r
         scale = jnp.diag(H) + 1e-12 * jnp.max(jnp.diag(H)) + 1e-300
         step = -jnp.linalg.solve(H + lam * jnp.diag(scale) + 1e-14 * jnp.max(scale) * eye, g)
         trial = z + step
-        trial_cost = cost_of(trial)
+        trial_r = residual(trial)
+        trial_cost = cost_of(trial_r)
         accept = trial_cost < cost
         decrease = (cost - trial_cost) / jnp.maximum(cost, 1e-300)
         tiny_step = jnp.max(jnp.abs(step)) <= rtol * (1.0 + jnp.max(jnp.abs(z)))
         done = (accept & (decrease < rtol) & (lam <= 1.0)) | (trial_cost < atol) | (~accept & tiny_step)
         z = jnp.where(accept, trial, z)
+        r = jnp.where(accept, trial_r, r)
         cost = jnp.where(accept, trial_cost, cost)
         lam = jnp.clip(jnp.where(accept, lam / 3.0, lam * 4.0), 1e-12, 1e12)
-        return z, cost, lam, done, steps + 1
+        return z, r, cost, lam, done, steps + 1
 
     def cond(state):
-        return ~state[3] & (state[4] < max_steps)
+        return ~state[4] & (state[5] < max_steps)
 
-    init = (z0, cost_of(z0), jnp.asarray(1e-3, z0.dtype), jnp.asarray(False), jnp.asarray(0))
-    z, cost, _, done, steps = jax.lax.while_loop(cond, body, init)
+    r0 = residual(z0)
+    init = (z0, r0, cost_of(r0), jnp.asarray(1e-3, z0.dtype), jnp.asarray(False), jnp.asarray(0))
+    z, _, cost, _, done, steps = jax.lax.while_loop(cond, body, init)
     code = jnp.where(done, _RESULT_NAMES.index("successful"), _RESULT_NAMES.index("nonlinear_max_steps_reached"))
     return z, cost, code.astype(jnp.int32), steps
 
@@ -941,8 +935,6 @@ def fit_oe(
         raise ValueError(f"starts must be a whole number >= 1; got {starts!r}")
     if not (0 < delay_range[0] <= delay_range[1]):
         raise ValueError(f"delay_range must be (low, high) s with 0 < low <= high; got {delay_range!r}")
-    if closed_loop and not cfg_model.delay:
-        pass
     plant_key = None
     if plant is not None:
         num, den = plant
