@@ -296,7 +296,7 @@ def _propagate(Phi, drive, x0, propagation):
         maps = jnp.broadcast_to(Phi, (drive.shape[0] - 1, *Phi.shape))
         F, g = jax.lax.associative_scan(compose, (maps, drive[:-1]))
         return jnp.concatenate([x0[None], F @ x0 + g], axis=0)
-    raise ValueError(f"Unknown propagation {propagation!r}; it must be one of ['scan', 'associative', 'fft']")
+    raise ValueError(f"Unknown propagation {propagation!r}; it must be one of ['scan', 'associative', 'blocked', 'fft']")
 
 
 def forced_response(disc: DelayedDiscrete, u, *, propagation: str = "scan", free=None):
@@ -304,20 +304,25 @@ def forced_response(disc: DelayedDiscrete, u, *, propagation: str = "scan", free
 
     The driving terms w_k = Σ_j Γ_j u_{k-lag-j} are one gather and one matrix product;
     only x_{k+1} = Φ x_k + w_k is a recursion. ``propagation``: ``"scan"`` (lax.scan),
-    ``"associative"`` (lax.associative_scan over the affine maps) or ``"fft"`` (the
-    impulse response C Φ^k Γ_j, by repeated squaring, convolved with the shifted input by
-    FFT: no sequential loop, the fastest on CPU; same result to about 1e-13 relative).
+    ``"associative"`` (lax.associative_scan over the affine maps), ``"blocked"`` (blocks of
+    :data:`BLOCK` samples: dense products inside a block, a short scan across blocks; the
+    fastest here, and what :func:`~pvid_jax.oe.fit_oe` uses) or ``"fft"`` (the impulse
+    response C Φ^k Γ_j convolved with the shifted input by FFT). All agree to about 1e-12.
 
     Args:
         disc: from :func:`discretize`.
         u: ``[samples]`` input samples at k·dt.
-        free: for ``"fft"``, :func:`free_response` of ``disc`` when the caller has it already.
+        free: for ``"blocked"`` and ``"fft"``, :func:`free_response` of ``disc`` when the
+            caller has it already.
     """
     u = jnp.asarray(u, dtype=disc.Phi.dtype)
     if u.ndim != 1:
         raise ValueError(f"u must be one run, shape [samples]; got {u.shape} (vmap over runs)")
     shifted = _shifted_inputs(disc, u)
     n_samples = u.shape[0]
+    if propagation == "blocked":
+        free = free_response(disc, n_samples) if free is None else free
+        return _blocked_state_part(disc.Phi, free, shifted @ disc.Gamma) + shifted @ disc.D_taps
     if propagation == "fft":
         # C x_k = Σ_{i<k} C Φ^{k-1-i} w_i: a causal convolution, lagged by one sample.
         free = free_response(disc, n_samples) if free is None else free
@@ -331,6 +336,44 @@ def forced_response(disc: DelayedDiscrete, u, *, propagation: str = "scan", free
     x0 = jnp.zeros(disc.Phi.shape[0], dtype=disc.Phi.dtype)
     states = _propagate(disc.Phi, drive, x0, propagation)
     return states @ disc.C + shifted @ disc.D_taps
+
+
+BLOCK = 32
+"""Samples per block of the ``"blocked"`` propagation."""
+
+
+def _blocked_state_part(Phi, free, drive):
+    """C x_k for x_{k+1} = Φ x_k + w_k, x_0 = 0, in blocks of :data:`BLOCK` samples. ``[N]``.
+
+    Inside a block, C x_{b+k} = C Φ^k x_b + Σ_{i<k} C Φ^{k-1-i} w_{b+i}: a small lower-
+    triangular product with the first rows of ``free`` (rows C Φ^k). The block-start states
+    x_b follow x_{b+L} = Φ^L x_b + Σ_i Φ^{L-1-i} w_{b+i}, a scan of N/L steps. Dense matrix
+    products only: no FFT (XLA's CPU FFT can deadlock its thread pool when batched in a
+    loop, jaxlib 0.10) and no N-step sequential loop.
+    """
+    n_samples, n = drive.shape
+    length = min(BLOCK, n_samples)
+    blocks = -(-n_samples // length)
+    padded = jnp.concatenate([drive, jnp.zeros((blocks * length - n_samples, n), drive.dtype)])
+    w = padded.reshape(blocks, length, n)
+    k = jnp.arange(length)
+    gap = k[:, None] - 1 - k[None, :]  # k - 1 - i
+    within = jnp.where((gap >= 0)[:, :, None], free[jnp.clip(gap, 0, length - 1)], 0.0)  # [L, L, n]
+    # Φ^{L-1-i}, i = 0..L-1, by doubling, and Φ^L
+    powers, power = jnp.eye(n, dtype=Phi.dtype)[None], Phi
+    while powers.shape[0] < length:
+        powers = jnp.concatenate([powers, powers @ power], axis=0)
+        power = power @ power
+    powers = powers[:length]
+    block_power = powers[-1] @ Phi
+    carried = jnp.einsum("iab,rib->ra", powers[::-1], w)  # [blocks, n]
+
+    def step(x, g):
+        return block_power @ x + g, x
+
+    _, starts = jax.lax.scan(step, jnp.zeros(n, drive.dtype), carried)  # x at each block start
+    out = jnp.einsum("kn,rn->rk", free[:length], starts) + jnp.einsum("kin,rin->rk", within, w)
+    return out.reshape(-1)[:n_samples]
 
 
 def free_response(disc: DelayedDiscrete, n_samples: int):

@@ -222,7 +222,7 @@ def _evaluate(z, data, cfg: _Config):
     for c in range(channels):
         disc = unit._replace(C=C_out[c], D_taps=D_out[c] * unit.D_taps)
         free = free_response(disc, n_samples)
-        forced = forced_response(disc, drive, propagation="fft", free=free)
+        forced = forced_response(disc, drive, propagation="blocked", free=free)
         bias = jnp.zeros((n_samples, channels)).at[:, c].set(1.0)
         targets.append(data["y"][c] - forced)
         bases.append(jnp.concatenate([free, bias], axis=1))
@@ -230,7 +230,7 @@ def _evaluate(z, data, cfg: _Config):
     whitened_targets, whitened_bases = [], []
     for c in range(channels):
         stacked = jnp.concatenate([targets[c][:, None], bases[c]], axis=1) / data["scale"][c]
-        filtered = _noise.whiten(cfg.noise, z_noise, stacked) * weight[:, None]
+        filtered = _noise.whiten(cfg.noise, z_noise, stacked, data.get("prefilter")) * weight[:, None]
         whitened_targets.append(filtered[:, 0])
         whitened_bases.append(filtered[:, 1:])
     t = jnp.concatenate(whitened_targets)
@@ -344,8 +344,7 @@ LANE_CHUNK = 32
 (lax.map). Bounds memory, and lets a group stop when its own lanes have converged."""
 
 
-@functools.partial(jax.jit, static_argnames=("cfg", "solver", "max_steps", "rtol", "atol"))
-def _solve_batch(z0, data, *, cfg, solver, max_steps, rtol, atol):
+def _solve_lanes(z0, data, *, cfg, solver, max_steps, rtol, atol):
     """z0 ``[runs, starts, P]``, data leaves ``[runs, ...]`` -> per run and start results."""
     runs, starts = z0.shape[:2]
     one = functools.partial(_solve_one, cfg=cfg, solver=solver, max_steps=max_steps, rtol=rtol, atol=atol)
@@ -353,6 +352,56 @@ def _solve_batch(z0, data, *, cfg, solver, max_steps, rtol, atol):
              jax.tree.map(lambda v: jnp.repeat(v, starts, axis=0), data))
     out = jax.lax.map(lambda lane: one(*lane), lanes, batch_size=LANE_CHUNK)
     return jax.tree.map(lambda v: jnp.reshape(v, (runs, starts) + v.shape[1:]), out)
+
+
+_solve_batch = jax.jit(_solve_lanes, static_argnames=("cfg", "solver", "max_steps", "rtol", "atol"))
+
+
+@functools.partial(jax.jit, static_argnames=("cfg", "solver", "max_steps", "rtol", "atol", "mesh"))
+def _solve_sharded(z0, data, *, cfg, solver, max_steps, rtol, atol, mesh):
+    """:func:`_solve_lanes` with the runs axis split over ``mesh``'s ``"runs"`` axis (shard_map)."""
+    spec = jax.sharding.PartitionSpec("runs")
+    body = functools.partial(_solve_lanes, cfg=cfg, solver=solver, max_steps=max_steps, rtol=rtol, atol=atol)
+    return jax.shard_map(body, mesh=mesh, in_specs=(spec, spec), out_specs=spec, check_vma=False)(z0, data)
+
+
+def _device_list(devices):
+    if devices is None:
+        return None
+    if isinstance(devices, int) and not isinstance(devices, bool):
+        available = jax.devices()
+        if not 1 <= devices <= len(available):
+            raise ValueError(f"devices={devices}: this process sees {len(available)} JAX device(s)")
+        return available[:devices]
+    try:
+        listed = list(devices)
+    except TypeError:
+        raise TypeError(f"devices must be None, a number of devices or a sequence of jax.Device; got {devices!r}") from None
+    if not listed or not all(isinstance(d, jax.Device) for d in listed):
+        raise TypeError(f"devices must be None, a number of devices or a sequence of jax.Device; got {devices!r}")
+    return listed
+
+
+def _solve_on(devices, z0, data, **settings):
+    """Solve every lane, on the default device or sharded over ``devices`` (runs axis)."""
+    if devices is None:
+        out = _solve_batch(jnp.asarray(z0), {k: jnp.asarray(v) for k, v in data.items()}, **settings)
+        return tuple(np.asarray(v) for v in out)
+    from jax.experimental import multihost_utils
+
+    runs = z0.shape[0]
+    mesh = jax.sharding.Mesh(np.array(devices), ("runs",))
+    pad = (-runs) % len(devices)  # repeat the last run; its copies are dropped below
+
+    def global_array(x):
+        x = np.concatenate([x, np.repeat(x[-1:], pad, axis=0)]) if pad else x
+        sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("runs"))
+        return jax.make_array_from_callback(x.shape, sharding, lambda index: x[index])
+
+    out = _solve_sharded(global_array(z0), {k: global_array(v) for k, v in data.items()}, mesh=mesh, **settings)
+    if jax.process_count() > 1:
+        out = multihost_utils.process_allgather(out, tiled=True)
+    return tuple(np.asarray(v)[:runs] for v in out)
 
 
 @functools.partial(jax.jit, static_argnames=("cfg",))
@@ -545,8 +594,8 @@ def _arx_noise_start(arx, noise) -> np.ndarray:
     lower degree, or when A is not stable, the start is white (z = 0).
     """
     kind, p, q = noise
-    z = np.zeros((arx.a.shape[0], p + q))
-    if kind == "none" or p == 0:
+    z = np.zeros((arx.a.shape[0], _noise.n_noise_params(noise)))
+    if kind in ("none", "prefilter") or p == 0:
         return z
     for i, a in enumerate(np.asarray(arx.a)):
         poly = np.concatenate([[1.0], -np.asarray(a, float)])
@@ -824,6 +873,9 @@ def _prepare_data(runs: Runs, cfg: _Config, burn_in_samples: int):
     lengths = runs.lengths
     k = np.arange(n)
     lookahead = 2 if cfg.hold == "cubic" else (1 if cfg.hold == "foh" else 0)
+    kind, order, _ = cfg.noise
+    if kind == "prefilter":
+        burn_in_samples = max(burn_in_samples, order)  # the FIR whitening needs `order` past samples
     weight = (runs.mask & (k[None] >= burn_in_samples) & (k[None] < (lengths[:, None] - lookahead))).astype(float)
     if cfg.closed_loop:
         if runs.forcing is None:
@@ -838,7 +890,35 @@ def _prepare_data(runs: Runs, cfg: _Config, burn_in_samples: int):
     if np.any(~(scale > 0)):
         bad = int(np.flatnonzero(~np.all(scale > 0, axis=1))[0])
         raise DataError(f"run {runs.names[bad]!r}: the output is constant over the fitted samples")
-    return {"u": runs.input, "y": measured, "f": forcing, "weight": weight, "scale": scale}
+    data = {"u": runs.input, "y": measured, "f": forcing, "weight": weight, "scale": scale}
+    if kind == "prefilter":
+        data["prefilter"] = _arx_prefilter(runs, order)
+    return data
+
+
+def _arx_prefilter(runs: Runs, order: int) -> np.ndarray:
+    """``[runs, order + 1]``: A(q) = 1 - a_1 q^-1 - ... of a least-squares ARX (n_a = n_b = order, bias).
+
+    Roots on or outside the unit circle are pulled to radius 0.999 (a whitening filter
+    only needs to be FIR, but a root beyond the circle would amplify the residual's end).
+    """
+    from pvid_jax.arx import _fit_batch
+
+    with float64():
+        theta, _, _, rows = (np.asarray(v) for v in _fit_batch(
+            jnp.asarray(runs.output), jnp.asarray(runs.input), jnp.asarray(runs.mask[:, None, :]),
+            n_a=order, n_b=order, integrator=False, b_scale=1.0, bias=True))
+    out = np.zeros((runs.n_runs, order + 1))
+    for i in range(runs.n_runs):
+        if rows[i, 0] < 2 * order + 1:
+            raise DataError(f"run {runs.names[i]!r}: {int(rows[i, 0])} usable rows are too few for the "
+                            f"noise_model 'arx:{order}' ARX fit ({2 * order + 1} coefficients)")
+        poly = np.concatenate([[1.0], -theta[i, 0, :order]])
+        roots = np.roots(poly)
+        if np.any(np.abs(roots) >= 0.999):
+            poly = np.poly(roots * np.minimum(1.0, 0.999 / np.maximum(np.abs(roots), 1e-300))).real
+        out[i] = poly
+    return out
 
 
 def fit_oe(
@@ -860,6 +940,7 @@ def fit_oe(
     rtol: float = 1e-8,
     atol: float = 1e-10,
     loop_pade_order: int = LOOP_PADE_ORDER,
+    devices=None,
 ) -> OEFit:
     """Fit H(s)·e^{-tau s}, tau a continuous parameter, to every run by output error.
 
@@ -913,6 +994,11 @@ def fit_oe(
         init_entry: Table 1 entry of the ARX start.
         rtol, atol: solver tolerances on the unconstrained parameters and the residuals.
         loop_pade_order: Padé order of the delay in the closed-loop simulation.
+        devices: None (JAX's default device), a number n (the first n of ``jax.devices()``)
+            or a sequence of ``jax.Device``: the runs are split over these devices with
+            ``jax.sharding`` (a one-axis mesh and ``shard_map``), padded to a multiple of
+            their number. Under ``jax.distributed`` pass the global ``jax.devices()`` and
+            call ``fit_oe`` with the same runs in every process. Results do not depend on it.
 
     Returns:
         :class:`OEFit`.
@@ -923,6 +1009,7 @@ def fit_oe(
     shape: fitting new data of the same shape does not recompile.
     """
     cfg_model = get_model(model)
+    device_list = _device_list(devices)
     hold, pade_order = _parse_delay(delay)
     noise = _noise.parse_noise_model(noise_model)
     if forcing_enters not in ("error", "plant-input"):
@@ -958,9 +1045,8 @@ def fit_oe(
                                     init_entry=init_entry)
     with float64():
         jdata = {k: jnp.asarray(v) for k, v in data.items()}
-        z, cost, code, steps = _solve_batch(jnp.asarray(z0), jdata, cfg=cfg, solver=solver,
-                                            max_steps=int(max_steps), rtol=float(rtol), atol=float(atol))
-        z, cost, code, steps = (np.asarray(v) for v in (z, cost, code, steps))
+        z, cost, code, steps = _solve_on(device_list, z0, data, cfg=cfg, solver=solver, max_steps=int(max_steps),
+                                         rtol=float(rtol), atol=float(atol))
     finite = np.isfinite(cost) & np.all(np.isfinite(z), axis=-1)
     ranked = np.where(finite, cost, np.inf)
     best = np.argmin(ranked, axis=1)
@@ -977,7 +1063,8 @@ def fit_oe(
                      settings=dict(delay=delay, noise_model=noise_model, init=init if isinstance(init, str) else "dict",
                                    starts=int(starts), closed_loop=bool(closed_loop), forcing_enters=forcing_enters,
                                    solver=solver, max_steps=int(max_steps), burn_in_samples=burn_in_samples,
-                                   init_entry=init_entry, loop_pade_order=int(loop_pade_order)))
+                                   init_entry=init_entry, loop_pade_order=int(loop_pade_order),
+                                   devices=None if device_list is None else len(device_list)))
 
 
 def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs, delays, converged,
@@ -1023,8 +1110,9 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
         identifiable = np.zeros(n_runs, bool)
     n_states = beta.shape[1] - channels
     with float64():
-        C_D = [np.asarray(v) for v in jax.vmap(lambda zn: _noise.polynomials(cfg.noise, zn))(
-            jnp.asarray(z_best[:, P:]))]
+        prefilter = jnp.asarray(data["prefilter"]) if "prefilter" in data else jnp.zeros((n_runs, 1))
+        C_D = [np.asarray(v) for v in jax.vmap(lambda zn, pf: _noise.polynomials(cfg.noise, zn, pf))(
+            jnp.asarray(z_best[:, P:]), prefilter)]
     return OEFit(
         model=model, plant=cfg.plant, params=physical, tau=tau, converged=converged,
         result=tuple(_RESULT_NAMES[c] for c in code_best), n_steps=np.asarray(steps), cost=cost_best,

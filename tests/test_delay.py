@@ -307,12 +307,16 @@ def test_configuration_errors_name_the_value():
 
 
 @pytest.mark.parametrize("method", ["zoh", "foh", "cubic"])
-def test_fft_propagation_equals_scan(method):
-    # Invariant: the convolution form of the same recursion gives the same output.
+@pytest.mark.parametrize("propagation", ["fft", "blocked"])
+@pytest.mark.parametrize("n_samples", [None, 5, 97])
+def test_convolution_propagations_equal_scan(method, propagation, n_samples):
+    # Invariant: the convolution and blocked forms of the same recursion give the same output
+    # (97 samples: a partial last block; 5: shorter than one block).
     A, B, C, D = MODELS["crossover-nm"]
     u, _ = _random_run(A.shape[0], seed=7)
+    u = u if n_samples is None else u[:n_samples]
     with jax.enable_x64(True):
         disc = delay.discretize(A, B, C, D, 0.23, dt=DT, method=method)
         scan = np.asarray(delay.forced_response(disc, u, propagation="scan"))
-        fft = np.asarray(delay.forced_response(disc, u, propagation="fft"))
-    assert np.max(np.abs(fft - scan)) < 1e-11 * np.max(np.abs(scan))
+        other = np.asarray(delay.forced_response(disc, u, propagation=propagation))
+    assert np.max(np.abs(other - scan)) < 1e-11 * np.max(np.abs(scan))

@@ -1,0 +1,40 @@
+"""fit_oe sharded over two host devices equals the single-device fit, run by run.
+
+XLA fixes the number of CPU devices when JAX starts, so the check runs in a subprocess
+with XLA_FLAGS=--xla_force_host_platform_device_count=2.
+"""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+
+SCRIPT = textwrap.dedent(
+    """
+    import json, jax, numpy as np
+    from pvid_jax import fit_oe, synthetic
+    assert len(jax.devices()) == 2, jax.devices()
+    runs = synthetic.seed_loop(noise="white", n_runs=3, seed=4)  # 3 runs: one padded copy
+    kw = dict(model="crossover", starts=2, max_steps=40)
+    single = fit_oe(runs, **kw)
+    sharded = fit_oe(runs, devices=2, **kw)
+    print(json.dumps({"single": {k: v.tolist() for k, v in single.params.items()},
+                      "sharded": {k: v.tolist() for k, v in sharded.params.items()},
+                      "steps": [single.n_steps.tolist(), sharded.n_steps.tolist()],
+                      "devices": sharded.settings["devices"]}))
+    """
+)
+
+
+def test_sharded_fit_equals_single_device_fit():
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    done = subprocess.run([sys.executable, "-c", SCRIPT], env=env, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    out = json.loads(done.stdout.strip().splitlines()[-1])
+    assert out["devices"] == 2
+    assert out["steps"][0] == out["steps"][1]
+    for name, values in out["single"].items():
+        np.testing.assert_allclose(out["sharded"][name], values, rtol=1e-9, err_msg=name)
