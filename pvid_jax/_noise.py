@@ -12,14 +12,7 @@ the optimiser tries, without clipping. z = 0 gives C = D = 1 (white residuals, p
 output error).
 
 Names: ``None`` (output error), ``"ar:p"`` (D of degree p, C = 1: an AR noise model),
-``"arma:p,q"`` (D of degree p, C of degree q), ``"arx:n"`` (D fixed per run: the A(q) of a
-least-squares ARX fit with n_a = n_b = n, C = 1; no noise parameters are estimated).
-
-Why ``"arx:n"``: a high-order ARX is a consistent direct prediction-error estimate even when
-the noise feeds back through the input (closed loop), and its 1/A(q) carries the noise's
-colour, integrators included. Whitening the output error by that fixed A(q) makes the
-continuous-time fit a prediction-error fit with a sound noise model, without the extra
-local minima of estimating H(q) jointly.
+``"arma:p,q"`` (D of degree p, C of degree q).
 """
 
 from __future__ import annotations
@@ -36,11 +29,6 @@ def parse_noise_model(noise_model) -> tuple[str, int, int]:
     text = str(noise_model)
     try:
         kind, orders = text.split(":", 1)
-        if kind == "arx":
-            order = int(orders)
-            if order < 1:
-                raise ValueError
-            return ("prefilter", order, 0)
         if kind == "ar":
             p, q = int(orders), 0
         elif kind == "arma":
@@ -50,8 +38,8 @@ def parse_noise_model(noise_model) -> tuple[str, int, int]:
             raise ValueError
     except ValueError:
         raise ValueError(
-            f"Unknown noise_model: {noise_model!r}. It needs to be None, 'ar:p', 'arma:p,q' or 'arx:n' "
-            "(p, q, n whole numbers, e.g. 'ar:2', 'arma:2,2', 'arx:10')"
+            f"Unknown noise_model: {noise_model!r}. It needs to be None, 'ar:p' or 'arma:p,q' "
+            "(p, q whole numbers, e.g. 'ar:2', 'arma:2,2')"
         ) from None
     if p < 0 or q < 0 or p + q == 0:
         raise ValueError(f"noise_model {noise_model!r}: orders must be >= 0 and not both 0")
@@ -86,26 +74,21 @@ def step_down(poly) -> np.ndarray:
     return np.array(z[::-1])
 
 
-def polynomials(noise, z_noise, prefilter=None):
-    """(C, D) monic polynomials in q^-1 from the noise parameters ``z_noise`` = [z_D..., z_C...].
-
-    For ``"arx:n"`` D is ``prefilter`` (the run's fixed ARX A(q)) and C = 1.
-    """
-    kind, p, q = noise
+def polynomials(noise, z_noise):
+    """(C, D) monic polynomials in q^-1 from the noise parameters ``z_noise`` = [z_D..., z_C...]."""
+    _, p, q = noise
     dtype = z_noise.dtype
-    if kind == "prefilter":
-        return jnp.ones(1, dtype=dtype), jnp.asarray(prefilter, dtype=dtype)
     D = step_up(z_noise[:p]) if p else jnp.ones(1, dtype=dtype)
     C = step_up(z_noise[p:p + q]) if q else jnp.ones(1, dtype=dtype)
     return C, D
 
 
-def whiten(noise, z_noise, columns, prefilter=None):
+def whiten(noise, z_noise, columns):
     """Apply D(q)/C(q) along axis 0 of ``columns`` ``[samples, k]`` with zero initial conditions."""
     kind, p, q = noise
     if kind == "none":
         return columns
-    C, D = polynomials(noise, z_noise, prefilter)
+    C, D = polynomials(noise, z_noise)
     n = columns.shape[0]
     # FIR part D(q): sum_j d_j x_{t-j}, the record's past taken as zero
     filtered = columns * D[0]
@@ -126,4 +109,4 @@ def whiten(noise, z_noise, columns, prefilter=None):
 
 
 def n_noise_params(noise) -> int:
-    return 0 if noise[0] == "prefilter" else noise[1] + noise[2]
+    return noise[1] + noise[2]

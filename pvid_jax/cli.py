@@ -276,28 +276,13 @@ def fit_arx_summary(runs, *, entry: int, plant=None, omega=CURVE_OMEGA) -> FitSu
     )
 
 
-def _chunks(n_runs: int, size: int):
-    return [np.arange(start, min(start + size, n_runs)) for start in range(0, n_runs, size)]
-
-
-def _subset(runs, index):
-    """Runs ``index`` keeping the full padded length, so every chunk has one shape (one compile)."""
-    from pvid_jax.runs import Runs
-
-    pick = lambda x: None if x is None else x[index]
-    return Runs(input=runs.input[index], output=runs.output[index], dt=runs.dt,
-                names=tuple(runs.names[i] for i in index), conditions=tuple(runs.conditions[i] for i in index),
-                mask=runs.mask[index], forcing=pick(runs.forcing),
-                truth=None if runs.truth is None else tuple(runs.truth[i] for i in index))
-
-
 def fit_oe_summary(runs, *, model: str, delay: str = "cubic", starts: int = 8, closed_loop: bool = False,
                    plant=None, noise_model=None, omega=CURVE_OMEGA, progress: Progress | None = None,
                    chunk: int = CHUNK) -> FitSummary:
     """The continuous-delay output-error fit (pvid_jax.oe.fit_oe) as a :class:`FitSummary`.
 
-    Long batches are fitted in chunks of ``chunk`` runs with a progress line per chunk; the
-    last chunk is padded with repeats of its last run so every chunk compiles to one shape.
+    Batches longer than ``chunk`` runs are fitted in groups of ``chunk`` runs (fit_oe's
+    ``runs_per_call``: one compilation, the same results) with a progress line per group.
     """
     oe = _oe_module()
     if oe is None:
@@ -309,15 +294,11 @@ def fit_oe_summary(runs, *, model: str, delay: str = "cubic", starts: int = 8, c
     if noise_model is not None:
         options["noise_model"] = noise_model
     n = runs.n_runs
-    groups = _chunks(n, chunk) if n > chunk else [np.arange(n)]
-    per_run = [None] * n
-    for k, index in enumerate(groups):
-        if len(groups) > 1 and progress is not None:
-            progress(f"output-error fit: runs {index[0] + 1}-{index[-1] + 1} of {n}")
-        padded = np.concatenate([index, np.full(len(groups[0]) - len(index), index[-1])]) if len(groups) > 1 else index
-        fit = oe.fit_oe(_subset(runs, padded), **options)
-        for j, i in enumerate(index):
-            per_run[i] = _oe_run_record(fit, j, omega, plant, runs, i)
+    if n > chunk and progress is not None:
+        options.update(runs_per_call=chunk, progress=lambda done, total: progress(
+            f"output-error fit: {done} of {total} runs done"))
+    fit = oe.fit_oe(runs, **options)
+    per_run = [_oe_run_record(fit, i, omega, plant, runs, i) for i in range(n)]
     names = list(per_run[0]["param_names"])
     stack = lambda key: np.array([r[key] for r in per_run])
     return FitSummary(

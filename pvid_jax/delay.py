@@ -66,6 +66,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from pvid_jax._linalg import expm
+
 __all__ = [
     "METHODS",
     "DelayedDiscrete",
@@ -148,7 +150,7 @@ def _moments(A, B, h, dt, degree):
     generator = generator.at[:n, :n].set(A).at[:n, n].set(B)
     for q in range(degree):
         generator = generator.at[n + q, n + q + 1].set(1.0 / dt)
-    exponential = jax.scipy.linalg.expm(generator * h)
+    exponential = expm(generator * h)
     return exponential[:n, :n], exponential[:n, n:]
 
 

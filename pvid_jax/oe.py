@@ -18,6 +18,7 @@ import numpy as np
 import optimistix as optx
 
 from pvid_jax import _noise, _uncertainty
+from pvid_jax._linalg import cholesky_solve
 from pvid_jax._numerics import float64
 from pvid_jax.delay import discretize, forced_response, free_response, pade_coefficients
 from pvid_jax.models import Model, get_model
@@ -230,7 +231,7 @@ def _evaluate(z, data, cfg: _Config):
     whitened_targets, whitened_bases = [], []
     for c in range(channels):
         stacked = jnp.concatenate([targets[c][:, None], bases[c]], axis=1) / data["scale"][c]
-        filtered = _noise.whiten(cfg.noise, z_noise, stacked, data.get("prefilter")) * weight[:, None]
+        filtered = _noise.whiten(cfg.noise, z_noise, stacked) * weight[:, None]
         whitened_targets.append(filtered[:, 0])
         whitened_bases.append(filtered[:, 1:])
     t = jnp.concatenate(whitened_targets)
@@ -240,7 +241,7 @@ def _evaluate(z, data, cfg: _Config):
     gram = Phi.T @ Phi
     column = jnp.sqrt(jnp.diag(gram)) + 1e-300
     normalised = gram / jnp.outer(column, column) + cfg.ridge * jnp.eye(gram.shape[0])
-    beta = jnp.linalg.solve(normalised, (Phi.T @ t) / column) / column
+    beta = cholesky_solve(normalised, (Phi.T @ t) / column) / column
     residual = t - Phi @ beta
     simulation_error = jnp.stack([targets[c] - bases[c] @ beta for c in range(channels)])
     return {"residual": residual, "simulation_error": simulation_error, "beta": beta}
@@ -280,7 +281,7 @@ def _result_code(result):
     return code
 
 
-def _levenberg_marquardt(z0, data, cfg, max_steps, rtol, atol):
+def _levenberg_marquardt(residual, z0, max_steps, rtol, atol):
     """Levenberg-Marquardt on one run and start, stopping on the relative cost decrease.
 
     Marquardt's scaling (damping lam·diag(JᵀJ)), lam divided by 3 on an accepted step and
@@ -290,7 +291,6 @@ def _levenberg_marquardt(z0, data, cfg, max_steps, rtol, atol):
     off along a flat valley (a lead time constant going to 0 under its exp transform) then
     stops instead of crawling to the step limit; it is reported by the correlation report.
     """
-    residual = lambda z: _residual(z, data, cfg)
     eye = jnp.eye(z0.shape[0], dtype=z0.dtype)
 
     def cost_of(r):
@@ -303,7 +303,7 @@ def _levenberg_marquardt(z0, data, cfg, max_steps, rtol, atol):
         H = J.T @ J
         g = J.T @ r
         scale = jnp.diag(H) + 1e-12 * jnp.max(jnp.diag(H)) + 1e-300
-        step = -jnp.linalg.solve(H + lam * jnp.diag(scale) + 1e-14 * jnp.max(scale) * eye, g)
+        step = -cholesky_solve(H + lam * jnp.diag(scale) + 1e-14 * jnp.max(scale) * eye, g)
         trial = z + step
         trial_r = residual(trial)
         trial_cost = cost_of(trial_r)
@@ -329,7 +329,7 @@ def _levenberg_marquardt(z0, data, cfg, max_steps, rtol, atol):
 
 def _solve_one(z0, data, cfg, solver, max_steps, rtol, atol):
     if solver == "lm":
-        return _levenberg_marquardt(z0, data, cfg, max_steps, rtol, atol)
+        return _levenberg_marquardt(lambda z: _residual(z, data, cfg), z0, max_steps, rtol, atol)
     fn = lambda z, args: _residual(z, args, cfg)
     sol = optx.least_squares(fn, _make_solver(solver, rtol, atol), z0, args=data, max_steps=max_steps,
                              throw=False, options={"jac": "fwd"})
@@ -340,8 +340,14 @@ def _solve_one(z0, data, cfg, solver, max_steps, rtol, atol):
 
 
 LANE_CHUNK = 32
-"""Runs x starts solved together in one vmapped group; groups run one after another
-(lax.map). Bounds memory, and lets a group stop when its own lanes have converged."""
+"""Runs x starts solved together in one vmapped group (records of up to 2048 samples);
+groups run one after another (lax.map). Bounds memory, and lets a group stop when its own
+lanes have converged."""
+
+
+def lane_chunk(n_samples: int) -> int:
+    """Lanes per group for records of ``n_samples``: fewer for long records (bounded memory)."""
+    return max(1, min(LANE_CHUNK, (LANE_CHUNK * 2048) // max(int(n_samples), 1)))
 
 
 def _solve_lanes(z0, data, *, cfg, solver, max_steps, rtol, atol):
@@ -350,7 +356,7 @@ def _solve_lanes(z0, data, *, cfg, solver, max_steps, rtol, atol):
     one = functools.partial(_solve_one, cfg=cfg, solver=solver, max_steps=max_steps, rtol=rtol, atol=atol)
     lanes = (jnp.reshape(z0, (runs * starts, -1)),
              jax.tree.map(lambda v: jnp.repeat(v, starts, axis=0), data))
-    out = jax.lax.map(lambda lane: one(*lane), lanes, batch_size=LANE_CHUNK)
+    out = jax.lax.map(lambda lane: one(*lane), lanes, batch_size=lane_chunk(data["weight"].shape[-1]))
     return jax.tree.map(lambda v: jnp.reshape(v, (runs, starts) + v.shape[1:]), out)
 
 
@@ -380,6 +386,26 @@ def _device_list(devices):
     if not listed or not all(isinstance(d, jax.Device) for d in listed):
         raise TypeError(f"devices must be None, a number of devices or a sequence of jax.Device; got {devices!r}")
     return listed
+
+
+def _solve_in_calls(devices, z0, data, runs_per_call, progress, **settings):
+    """:func:`_solve_on` over consecutive groups of ``runs_per_call`` runs (the last one padded
+    by repeating its last run, so every call has the same shapes and one compilation),
+    calling ``progress(done, total)`` after each group."""
+    total = z0.shape[0]
+    if runs_per_call is None or runs_per_call >= total:
+        out = _solve_on(devices, z0, data, **settings)
+        if progress is not None:
+            progress(total, total)
+        return out
+    parts = []
+    for first in range(0, total, runs_per_call):
+        index = np.minimum(np.arange(first, first + runs_per_call), total - 1)
+        out = _solve_on(devices, z0[index], {k: v[index] for k, v in data.items()}, **settings)
+        parts.append(tuple(v[: min(runs_per_call, total - first)] for v in out))
+        if progress is not None:
+            progress(min(first + runs_per_call, total), total)
+    return tuple(np.concatenate(column) for column in zip(*parts))
 
 
 def _solve_on(devices, z0, data, **settings):
@@ -414,7 +440,7 @@ def _diagnose_batch(z, data, *, cfg):
         jacobian = jax.jacfwd(lambda zz: _residual(zz, d1, cfg))(z1)
         return out["residual"], out["simulation_error"], out["beta"], jacobian
 
-    return jax.lax.map(one, (z, data), batch_size=LANE_CHUNK)
+    return jax.lax.map(one, (z, data), batch_size=lane_chunk(data["weight"].shape[-1]))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -506,14 +532,12 @@ def _freq_fit_batch(z0, grid, log_target, weights, *, model, tau_index, max_step
 
     def one(z_start, target, weight):
         free = z_start if tau_index is None else jnp.concatenate([z_start[:tau_index], z_start[tau_index + 1:]])
-        fn = lambda zf, args: _freq_residual(zf, args, model, tau_index)
         args = (z_start, grid, target, weight)
-        sol = optx.least_squares(fn, optx.LevenbergMarquardt(rtol=1e-6, atol=1e-8), free, args=args,
-                                 max_steps=max_steps, throw=False)
-        start_cost = jnp.sum(fn(free, args) ** 2)
-        cost = jnp.sum(fn(sol.value, args) ** 2)
-        better = jnp.isfinite(cost) & (cost < start_cost) & jnp.all(jnp.isfinite(sol.value))
-        chosen = jnp.where(better, sol.value, free)
+        fn = lambda zf: _freq_residual(zf, args, model, tau_index)
+        value, cost, _, _ = _levenberg_marquardt(fn, free, max_steps, 1e-6, 1e-8)
+        start_cost = jnp.sum(fn(free) ** 2)
+        better = jnp.isfinite(cost) & (cost < start_cost) & jnp.all(jnp.isfinite(value))
+        chosen = jnp.where(better, value, free)
         if tau_index is None:
             return chosen
         return jnp.concatenate([chosen[:tau_index], z_start[tau_index:tau_index + 1], chosen[tau_index:]])
@@ -594,8 +618,8 @@ def _arx_noise_start(arx, noise) -> np.ndarray:
     lower degree, or when A is not stable, the start is white (z = 0).
     """
     kind, p, q = noise
-    z = np.zeros((arx.a.shape[0], _noise.n_noise_params(noise)))
-    if kind in ("none", "prefilter") or p == 0:
+    z = np.zeros((arx.a.shape[0], p + q))
+    if kind == "none" or p == 0:
         return z
     for i, a in enumerate(np.asarray(arx.a)):
         poly = np.concatenate([[1.0], -np.asarray(a, float)])
@@ -873,9 +897,6 @@ def _prepare_data(runs: Runs, cfg: _Config, burn_in_samples: int):
     lengths = runs.lengths
     k = np.arange(n)
     lookahead = 2 if cfg.hold == "cubic" else (1 if cfg.hold == "foh" else 0)
-    kind, order, _ = cfg.noise
-    if kind == "prefilter":
-        burn_in_samples = max(burn_in_samples, order)  # the FIR whitening needs `order` past samples
     weight = (runs.mask & (k[None] >= burn_in_samples) & (k[None] < (lengths[:, None] - lookahead))).astype(float)
     if cfg.closed_loop:
         if runs.forcing is None:
@@ -890,35 +911,7 @@ def _prepare_data(runs: Runs, cfg: _Config, burn_in_samples: int):
     if np.any(~(scale > 0)):
         bad = int(np.flatnonzero(~np.all(scale > 0, axis=1))[0])
         raise DataError(f"run {runs.names[bad]!r}: the output is constant over the fitted samples")
-    data = {"u": runs.input, "y": measured, "f": forcing, "weight": weight, "scale": scale}
-    if kind == "prefilter":
-        data["prefilter"] = _arx_prefilter(runs, order)
-    return data
-
-
-def _arx_prefilter(runs: Runs, order: int) -> np.ndarray:
-    """``[runs, order + 1]``: A(q) = 1 - a_1 q^-1 - ... of a least-squares ARX (n_a = n_b = order, bias).
-
-    Roots on or outside the unit circle are pulled to radius 0.999 (a whitening filter
-    only needs to be FIR, but a root beyond the circle would amplify the residual's end).
-    """
-    from pvid_jax.arx import _fit_batch
-
-    with float64():
-        theta, _, _, rows = (np.asarray(v) for v in _fit_batch(
-            jnp.asarray(runs.output), jnp.asarray(runs.input), jnp.asarray(runs.mask[:, None, :]),
-            n_a=order, n_b=order, integrator=False, b_scale=1.0, bias=True))
-    out = np.zeros((runs.n_runs, order + 1))
-    for i in range(runs.n_runs):
-        if rows[i, 0] < 2 * order + 1:
-            raise DataError(f"run {runs.names[i]!r}: {int(rows[i, 0])} usable rows are too few for the "
-                            f"noise_model 'arx:{order}' ARX fit ({2 * order + 1} coefficients)")
-        poly = np.concatenate([[1.0], -theta[i, 0, :order]])
-        roots = np.roots(poly)
-        if np.any(np.abs(roots) >= 0.999):
-            poly = np.poly(roots * np.minimum(1.0, 0.999 / np.maximum(np.abs(roots), 1e-300))).real
-        out[i] = poly
-    return out
+    return {"u": runs.input, "y": measured, "f": forcing, "weight": weight, "scale": scale}
 
 
 def fit_oe(
@@ -941,6 +934,8 @@ def fit_oe(
     atol: float = 1e-10,
     loop_pade_order: int = LOOP_PADE_ORDER,
     devices=None,
+    runs_per_call: int | None = None,
+    progress=None,
 ) -> OEFit:
     """Fit H(s)·e^{-tau s}, tau a continuous parameter, to every run by output error.
 
@@ -999,6 +994,11 @@ def fit_oe(
             ``jax.sharding`` (a one-axis mesh and ``shard_map``), padded to a multiple of
             their number. Under ``jax.distributed`` pass the global ``jax.devices()`` and
             call ``fit_oe`` with the same runs in every process. Results do not depend on it.
+        runs_per_call: fit the runs in consecutive groups of this many (one compilation;
+            the same results as one call). None: all at once, or groups of about four lane
+            groups when ``progress`` is given.
+        progress: None, or a callable ``progress(done_runs, total_runs)`` called after each
+            group (the ``pvid`` command uses it for its progress line).
 
     Returns:
         :class:`OEFit`.
@@ -1045,8 +1045,12 @@ def fit_oe(
                                     init_entry=init_entry)
     with float64():
         jdata = {k: jnp.asarray(v) for k, v in data.items()}
-        z, cost, code, steps = _solve_on(device_list, z0, data, cfg=cfg, solver=solver, max_steps=int(max_steps),
-                                         rtol=float(rtol), atol=float(atol))
+        if runs_per_call is None and progress is not None:
+            runs_per_call = max(1, 4 * lane_chunk(runs.n_samples) // int(starts))
+        if runs_per_call is not None and (int(runs_per_call) != runs_per_call or runs_per_call < 1):
+            raise ValueError(f"runs_per_call must be a whole number >= 1; got {runs_per_call!r}")
+        z, cost, code, steps = _solve_in_calls(device_list, z0, data, runs_per_call, progress, cfg=cfg, solver=solver,
+                                               max_steps=int(max_steps), rtol=float(rtol), atol=float(atol))
     finite = np.isfinite(cost) & np.all(np.isfinite(z), axis=-1)
     ranked = np.where(finite, cost, np.inf)
     best = np.argmin(ranked, axis=1)
@@ -1110,9 +1114,8 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
         identifiable = np.zeros(n_runs, bool)
     n_states = beta.shape[1] - channels
     with float64():
-        prefilter = jnp.asarray(data["prefilter"]) if "prefilter" in data else jnp.zeros((n_runs, 1))
-        C_D = [np.asarray(v) for v in jax.vmap(lambda zn, pf: _noise.polynomials(cfg.noise, zn, pf))(
-            jnp.asarray(z_best[:, P:]), prefilter)]
+        C_D = [np.asarray(v) for v in jax.vmap(lambda zn: _noise.polynomials(cfg.noise, zn))(
+            jnp.asarray(z_best[:, P:]))]
     return OEFit(
         model=model, plant=cfg.plant, params=physical, tau=tau, converged=converged,
         result=tuple(_RESULT_NAMES[c] for c in code_best), n_steps=np.asarray(steps), cost=cost_best,

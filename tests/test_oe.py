@@ -49,6 +49,17 @@ def test_fractional_delay_recovered_and_batch_equals_single():
     np.testing.assert_allclose(alone.params["wc"][0], batch.params["wc"][1], rtol=1e-9)
 
 
+def test_runs_in_groups_equal_one_call_and_report_progress():
+    runs = _crossover_runs(2.0, 0.2083, seeds=[1, 2, 3])
+    whole = fit_oe(runs, model="crossover", starts=2)
+    calls = []
+    grouped = fit_oe(runs, model="crossover", starts=2, runs_per_call=2, progress=lambda *a: calls.append(a))
+    assert calls == [(2, 3), (3, 3)]
+    np.testing.assert_allclose(grouped.tau, whole.tau, rtol=1e-9)
+    np.testing.assert_allclose(grouped.params["wc"], whole.params["wc"], rtol=1e-9)
+    np.testing.assert_array_equal(grouped.n_steps, whole.n_steps)
+
+
 def test_new_data_of_the_same_shape_does_not_recompile():
     first = _crossover_runs(1.5, 0.15, seeds=[4, 5])
     second = _crossover_runs(2.5, 0.25, seeds=[6, 7])

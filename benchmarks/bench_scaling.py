@@ -1,0 +1,113 @@
+"""Cost of fit_oe as the work grows: runs, samples per run, starts.
+
+Each point runs in its own subprocess, so its peak memory (ru_maxrss) and its compilation
+are its own. A point fits campaign data of the given shape twice (two seeds): the first call
+includes compilation, the second is the steady-state time. Model "precision-k/s", default
+hold, ARX start. Each axis is varied from the base point (43 runs, 1026 samples, 8 starts).
+
+    python benchmarks/bench_scaling.py [--runs 1,43,430,4300] [--samples 1026,10000,100000]
+                                       [--starts 1,8,32] [--point-timeout S]
+
+A point that exceeds --point-timeout (s) is reported as such, never left out. Ends with one
+JSON line. Long records are fitted with fewer lanes per group (pvid_jax.oe.lane_chunk), so
+memory stays bounded as samples grow.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import textwrap
+
+BASE = {"runs": 43, "samples": 1026, "starts": 8}
+
+CHILD = textwrap.dedent(
+    """
+    import json, resource, sys, time
+    import numpy as np
+    from pvid_jax import fit_oe, synthetic
+    runs, samples, starts = (int(v) for v in sys.argv[1:4])
+    n_3g = max(1, round(runs * 33 / 43)) if runs > 1 else 1
+    fine = 50 if samples <= 2000 else 10
+    def data(seed):
+        return synthetic.campaign(seed=seed, n_3g=n_3g, n_level=runs - n_3g, duration=samples * synthetic.DT, fine=fine)
+    first, second = data(1), data(0)
+    t0 = time.perf_counter(); fit_oe(first, model="precision-k/s", starts=starts); first_s = time.perf_counter() - t0
+    t0 = time.perf_counter(); fit = fit_oe(second, model="precision-k/s", starts=starts); steady_s = time.perf_counter() - t0
+    truth = np.array([t["wc"] for t in second.truth])
+    err = 100 * np.abs(fit.crossover()["wc"] / truth - 1)
+    print(json.dumps({"steady_s": steady_s, "compile_s": max(first_s - steady_s, 0.0),
+                      "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+                      "converged": int(fit.converged.sum()), "wc_err_median": float(np.nanmedian(err))}))
+    """
+)
+
+
+def _point(runs, samples, starts, timeout):
+    try:
+        done = subprocess.run([sys.executable, "-c", CHILD, str(runs), str(samples), str(starts)],
+                              capture_output=True, text=True, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return {"status": f"timeout > {timeout:.0f} s"}
+    if done.returncode != 0:
+        return {"status": "failed: " + done.stderr.strip().splitlines()[-1] if done.stderr.strip() else "failed"}
+    out = json.loads(done.stdout.strip().splitlines()[-1])
+    out["status"] = "ok"
+    return out
+
+
+def _ints(text):
+    return [int(v) for v in text.split(",") if v]
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", type=_ints, default=[1, 43, 430, 4300])
+    parser.add_argument("--samples", type=_ints, default=[1026, 10000, 100000])
+    parser.add_argument("--starts", type=_ints, default=[1, 8, 32])
+    parser.add_argument("--point-timeout", type=float, default=3600.0, help="seconds per point")
+    args = parser.parse_args()
+
+    import jax
+    import numpy as np
+    import scipy
+
+    import pvid_jax
+
+    print(f"machine: {platform.machine()} {platform.processor() or ''} cores={os.cpu_count()} "
+          f"python {platform.python_version()} jax {jax.__version__} numpy {np.__version__} scipy {scipy.__version__} "
+          f"pvid_jax {pvid_jax.__version__} device {jax.devices()[0]}")
+    points = []
+    for axis in ("runs", "samples", "starts"):
+        for value in getattr(args, axis):
+            shape = dict(BASE, **{axis: value})
+            if any(p["shape"] == shape for p in points):
+                continue
+            result = _point(shape["runs"], shape["samples"], shape["starts"], args.point_timeout)
+            points.append({"axis": axis, "shape": shape, **result})
+            steady = f"{result['steady_s']:9.2f}" if result["status"] == "ok" else "        -"
+            extra = (f"{result['compile_s']:8.1f} {result['peak_rss_mb']:9.0f} {result['converged']:5d}"
+                     if result["status"] == "ok" else f"  {result['status']}")
+            print(f"{axis:8s} runs={shape['runs']:5d} samples={shape['samples']:6d} starts={shape['starts']:3d} "
+                  f"steady_s={steady} compile_s/peak_MB/converged={extra}", flush=True)
+
+    def steady(**shape):
+        for p in points:
+            if p["shape"] == dict(BASE, **shape) and p["status"] == "ok":
+                return p["steady_s"]
+        return None
+
+    ratios = {}
+    for name, (a, b) in {"runs_430_over_43": ({"runs": 430}, {}),
+                         "samples_100000_over_10000": ({"samples": 100000}, {"samples": 10000})}.items():
+        top, bottom = steady(**a), steady(**b)
+        ratios[name] = None if top is None or bottom is None else top / bottom
+    print(json.dumps({"points": points, "ratios": ratios, "jax": jax.__version__, "cores": os.cpu_count()}))
+
+
+if __name__ == "__main__":
+    main()
