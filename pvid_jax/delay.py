@@ -361,12 +361,7 @@ def _blocked_state_part(Phi, free, drive):
     k = jnp.arange(length)
     gap = k[:, None] - 1 - k[None, :]  # k - 1 - i
     within = jnp.where((gap >= 0)[:, :, None], free[jnp.clip(gap, 0, length - 1)], 0.0)  # [L, L, n]
-    # Φ^{L-1-i}, i = 0..L-1, by doubling, and Φ^L
-    powers, power = jnp.eye(n, dtype=Phi.dtype)[None], Phi
-    while powers.shape[0] < length:
-        powers = jnp.concatenate([powers, powers @ power], axis=0)
-        power = power @ power
-    powers = powers[:length]
+    powers = _by_doubling(jnp.eye(n, dtype=Phi.dtype)[None], Phi, length)  # Φ^k, k = 0..L-1
     block_power = powers[-1] @ Phi
     carried = jnp.einsum("iab,rib->ra", powers[::-1], w)  # [blocks, n]
 
@@ -386,11 +381,16 @@ def free_response(disc: DelayedDiscrete, n_samples: int):
     ``n_samples`` is static. Built by doubling (rows k + 2^m = rows k · Φ^{2^m}): about
     log2(N) matrix products, no sequential loop.
     """
-    rows, power = disc.C[None, :], disc.Phi
-    while rows.shape[0] < int(n_samples):
+    return _by_doubling(disc.C[None, :], disc.Phi, int(n_samples))
+
+
+def _by_doubling(first, Phi, count: int):
+    """``[count, ...]``: row k = first · Φ^k (rows k + 2^m = rows k · Φ^{2^m}; ~log2(count) products)."""
+    rows, power = first, Phi
+    while rows.shape[0] < count:
         rows = jnp.concatenate([rows, rows @ power], axis=0)
         power = power @ power
-    return rows[: int(n_samples)]
+    return rows[:count]
 
 
 def simulate(disc: DelayedDiscrete, u, x0, *, propagation: str = "scan"):
