@@ -31,7 +31,7 @@ CHILD = textwrap.dedent(
     import numpy as np
     from pvid_jax import fit_oe, synthetic
     runs, samples, starts = (int(v) for v in sys.argv[1:4])
-    n_3g = max(1, round(runs * 33 / 43)) if runs > 1 else 1
+    n_3g = max(1, round(runs * 33 / 43))
     fine = 50 if samples <= 2000 else 10
     def data(seed):
         return synthetic.campaign(seed=seed, n_3g=n_3g, n_level=runs - n_3g, duration=samples * synthetic.DT, fine=fine)

@@ -39,6 +39,23 @@ def _unwrapped_phase(response: np.ndarray) -> np.ndarray:
     return phase + 2 * np.pi * turns
 
 
+def first_crossing(log_magnitude: np.ndarray):
+    """The first grid bracket where log|L| changes sign, per row of ``[rows, freqs]``.
+
+    Returns (found ``[rows]`` bool, k ``[rows]`` bracket start index, fraction ``[rows]`` of
+    the way from k to k + 1 where the straight line through the two values crosses 0).
+    """
+    above = log_magnitude > 0
+    finite = np.isfinite(log_magnitude)
+    crossing = (above[:, :-1] != above[:, 1:]) & finite[:, :-1] & finite[:, 1:]
+    k = np.argmax(crossing, axis=1)
+    rows = np.arange(log_magnitude.shape[0])
+    m0, m1 = log_magnitude[rows, k], log_magnitude[rows, k + 1]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        fraction = m0 / (m0 - m1)
+    return crossing.any(axis=1), k, fraction
+
+
 def _margins(wc, phase_rad):
     phase_margin_deg = 180.0 + np.degrees(phase_rad)
     with np.errstate(divide="ignore", invalid="ignore"):  # rows without a crossing become NaN later
@@ -72,14 +89,8 @@ def crossover(omega, response) -> dict:
     with np.errstate(divide="ignore"):
         log_magnitude = np.log(np.abs(flat))
     phase = _unwrapped_phase(flat)
-    above = log_magnitude > 0
-    crossing = (above[:, :-1] != above[:, 1:]) & np.isfinite(log_magnitude[:, :-1]) & np.isfinite(log_magnitude[:, 1:])
-    found = crossing.any(axis=1)
-    k = np.argmax(crossing, axis=1)
+    found, k, fraction = first_crossing(log_magnitude)
     rows = np.arange(flat.shape[0])
-    m0, m1 = log_magnitude[rows, k], log_magnitude[rows, k + 1]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        fraction = m0 / (m0 - m1)
     log_w = np.log(omega)
     with np.errstate(invalid="ignore"):
         wc = np.exp(log_w[k] + fraction * (log_w[k + 1] - log_w[k]))
@@ -110,11 +121,10 @@ def crossover_of(
     values = np.asarray(response(grid), dtype=complex)
     with np.errstate(divide="ignore"):
         log_magnitude = np.log(np.abs(values))
-    above = log_magnitude > 0
-    crossing = np.flatnonzero((above[:-1] != above[1:]) & np.isfinite(log_magnitude[:-1]) & np.isfinite(log_magnitude[1:]))
-    if crossing.size == 0:
+    found, first, _ = first_crossing(log_magnitude[None])
+    if not found[0]:
         return dict(wc=np.nan, phase_margin_deg=np.nan, tau_e=np.nan)
-    k = crossing[0]
+    k = int(first[0])
 
     def log_gain(log_w):
         return np.log(np.abs(np.asarray(response(np.array([np.exp(log_w)])), dtype=complex)[0]))

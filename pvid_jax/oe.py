@@ -20,6 +20,7 @@ import optimistix as optx
 from pvid_jax import _noise, _uncertainty
 from pvid_jax._linalg import cholesky_solve
 from pvid_jax._numerics import float64
+from pvid_jax.analysis import first_crossing
 from pvid_jax.delay import discretize, forced_response, free_response, pade_coefficients
 from pvid_jax.models import Model, get_model
 from pvid_jax.runs import DataError, Runs
@@ -379,12 +380,13 @@ def _device_list(devices):
         if not 1 <= devices <= len(available):
             raise ValueError(f"devices={devices}: this process sees {len(available)} JAX device(s)")
         return available[:devices]
+    wrong = TypeError(f"devices must be None, a number of devices or a sequence of jax.Device; got {devices!r}")
     try:
         listed = list(devices)
     except TypeError:
-        raise TypeError(f"devices must be None, a number of devices or a sequence of jax.Device; got {devices!r}") from None
+        raise wrong from None
     if not listed or not all(isinstance(d, jax.Device) for d in listed):
-        raise TypeError(f"devices must be None, a number of devices or a sequence of jax.Device; got {devices!r}")
+        raise wrong
     return listed
 
 
@@ -411,8 +413,7 @@ def _solve_in_calls(devices, z0, data, runs_per_call, progress, **settings):
 def _solve_on(devices, z0, data, **settings):
     """Solve every lane, on the default device or sharded over ``devices`` (runs axis)."""
     if devices is None:
-        out = _solve_batch(jnp.asarray(z0), {k: jnp.asarray(v) for k, v in data.items()}, **settings)
-        return tuple(np.asarray(v) for v in out)
+        return tuple(np.asarray(v) for v in _solve_batch(jnp.asarray(z0), data, **settings))
     from jax.experimental import multihost_utils
 
     runs = z0.shape[0]
@@ -420,6 +421,7 @@ def _solve_on(devices, z0, data, **settings):
     pad = (-runs) % len(devices)  # repeat the last run; its copies are dropped below
 
     def global_array(x):
+        x = np.asarray(x)
         x = np.concatenate([x, np.repeat(x[-1:], pad, axis=0)]) if pad else x
         sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("runs"))
         return jax.make_array_from_callback(x.shape, sharding, lambda index: x[index])
@@ -726,14 +728,10 @@ def _crossover_values(model: Model, params: dict, plant, *, grid=None):
 
         magnitude, phase = (np.asarray(v) for v in jax.vmap(log_loop, in_axes=(0, None))(jnp.asarray(values), jnp.asarray(grid)))
     magnitude = magnitude + np.log(np.abs(_plant_response(plant, grid)))[None]
-    above = magnitude > 0
-    crossing = (above[:, :-1] != above[:, 1:]) & np.isfinite(magnitude[:, :-1]) & np.isfinite(magnitude[:, 1:])
-    found = crossing.any(axis=1)
-    k = np.argmax(crossing, axis=1)
+    found, k, fraction = first_crossing(magnitude)
     rows = np.arange(values.shape[0])
-    m0, m1 = magnitude[rows, k], magnitude[rows, k + 1]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        log_w = np.log(grid[k]) + m0 / (m0 - m1) * (np.log(grid[k + 1]) - np.log(grid[k]))
+    with np.errstate(invalid="ignore"):
+        log_w = np.log(grid[k]) + fraction * (np.log(grid[k + 1]) - np.log(grid[k]))
     log_w = np.where(found, log_w, 0.0)
     with float64():
         def gain_at(theta, lw):
@@ -1020,6 +1018,8 @@ def fit_oe(
         raise ValueError(f"Unknown solver: {solver!r}. It needs to be one of {list(_SOLVERS)}")
     if int(starts) != starts or starts < 1:
         raise ValueError(f"starts must be a whole number >= 1; got {starts!r}")
+    if runs_per_call is not None and (int(runs_per_call) != runs_per_call or runs_per_call < 1):
+        raise ValueError(f"runs_per_call must be a whole number >= 1; got {runs_per_call!r}")
     if not (0 < delay_range[0] <= delay_range[1]):
         raise ValueError(f"delay_range must be (low, high) s with 0 < low <= high; got {delay_range!r}")
     plant_key = None
@@ -1043,13 +1043,11 @@ def fit_oe(
     data = _prepare_data(runs, cfg, burn_in_samples)
     z0, delays = _initial_estimates(runs, cfg, init=init, starts=int(starts), delay_range=delay_range,
                                     init_entry=init_entry)
+    if runs_per_call is None and progress is not None:
+        runs_per_call = max(1, 4 * lane_chunk(runs.n_samples) // int(starts))
     with float64():
         jdata = {k: jnp.asarray(v) for k, v in data.items()}
-        if runs_per_call is None and progress is not None:
-            runs_per_call = max(1, 4 * lane_chunk(runs.n_samples) // int(starts))
-        if runs_per_call is not None and (int(runs_per_call) != runs_per_call or runs_per_call < 1):
-            raise ValueError(f"runs_per_call must be a whole number >= 1; got {runs_per_call!r}")
-        z, cost, code, steps = _solve_in_calls(device_list, z0, data, runs_per_call, progress, cfg=cfg, solver=solver,
+        z, cost, code, steps = _solve_in_calls(device_list, z0, jdata, runs_per_call, progress, cfg=cfg, solver=solver,
                                                max_steps=int(max_steps), rtol=float(rtol), atol=float(atol))
     finite = np.isfinite(cost) & np.all(np.isfinite(z), axis=-1)
     ranked = np.where(finite, cost, np.inf)
