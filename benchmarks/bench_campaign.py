@@ -96,6 +96,8 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--peer-runs", type=int, default=43, help="runs fitted by the peer (time scaled to all)")
     parser.add_argument("--clean", action="store_true", help="campaign without remnant and gusts")
+    parser.add_argument("--noise-model", default="none",
+                        help="fit_oe noise model (default none: plain output error, the peer's cost)")
     args = parser.parse_args()
 
     print(f"machine: {platform.machine()} {platform.processor() or ''} cores={os.cpu_count()} "
@@ -106,11 +108,12 @@ def main():
     again = synthetic.campaign(seed=1, **kwargs)  # same shapes, new data: steady state, no recompilation
     truth_wc = np.array([t["wc"] for t in runs.truth])
 
+    noise_model = None if args.noise_model == "none" else args.noise_model
     start = time.perf_counter()
-    oe.fit_oe(again, model="precision-k/s")
+    oe.fit_oe(again, model="precision-k/s", noise_model=noise_model)
     first_s = time.perf_counter() - start
     start = time.perf_counter()
-    fit = oe.fit_oe(runs, model="precision-k/s")
+    fit = oe.fit_oe(runs, model="precision-k/s", noise_model=noise_model)
     pvid_s = time.perf_counter() - start
     compile_s = max(first_s - pvid_s, 0.0)
     pvid_err = 100 * np.abs(fit.crossover()["wc"] / truth_wc - 1)

@@ -36,8 +36,8 @@ CHILD = textwrap.dedent(
     def data(seed):
         return synthetic.campaign(seed=seed, n_3g=n_3g, n_level=runs - n_3g, duration=samples * synthetic.DT, fine=fine)
     first, second = data(1), data(0)
-    t0 = time.perf_counter(); fit_oe(first, model="precision-k/s", starts=starts); first_s = time.perf_counter() - t0
-    t0 = time.perf_counter(); fit = fit_oe(second, model="precision-k/s", starts=starts); steady_s = time.perf_counter() - t0
+    t0 = time.perf_counter(); fit_oe(first, model="precision-k/s", starts=starts, noise_model=None); first_s = time.perf_counter() - t0
+    t0 = time.perf_counter(); fit = fit_oe(second, model="precision-k/s", starts=starts, noise_model=None); steady_s = time.perf_counter() - t0
     truth = np.array([t["wc"] for t in second.truth])
     err = 100 * np.abs(fit.crossover()["wc"] / truth - 1)
     print(json.dumps({"steady_s": steady_s, "compile_s": max(first_s - steady_s, 0.0),

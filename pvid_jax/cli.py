@@ -277,7 +277,7 @@ def fit_arx_summary(runs, *, entry: int, plant=None, omega=CURVE_OMEGA) -> FitSu
 
 
 def fit_oe_summary(runs, *, model: str, delay: str = "cubic", starts: int = 8, closed_loop: bool = False,
-                   plant=None, noise_model=None, omega=CURVE_OMEGA, progress: Progress | None = None,
+                   plant=None, noise_model="default", omega=CURVE_OMEGA, progress: Progress | None = None,
                    chunk: int = CHUNK) -> FitSummary:
     """The continuous-delay output-error fit (pvid_jax.oe.fit_oe) as a :class:`FitSummary`.
 
@@ -291,7 +291,7 @@ def fit_oe_summary(runs, *, model: str, delay: str = "cubic", starts: int = 8, c
     options = dict(model=model, delay=delay, starts=starts, closed_loop=closed_loop)
     if plant is not None:
         options["plant"] = plant
-    if noise_model is not None:
+    if noise_model != "default":  # else fit_oe's default
         options["noise_model"] = noise_model
     n = runs.n_runs
     if n > chunk and progress is not None:
@@ -850,6 +850,26 @@ def _check_run_lengths(runs, model: str, input_expr: str, output_expr: str):
                              f"samples; the model {model} needs at least {needed}. Give longer runs or a smaller model")
 
 
+def _parse_noise_model(text, model: str):
+    """--noise-model: None -> fit_oe's default; "none" -> plain output error."""
+    if text is None:
+        if model.startswith("arx:"):
+            return None
+        from pvid_jax.oe import DEFAULT_NOISE_MODEL
+
+        return DEFAULT_NOISE_MODEL
+    if model.startswith("arx:"):
+        raise UsageError(f"--noise-model applies to the output-error models, not to {model}")
+    from pvid_jax._noise import parse_noise_model
+
+    try:
+        kind, _, _ = parse_noise_model(text)
+    except ValueError:
+        raise UsageError(f"--noise-model {text!r} is unknown; give arma:P,Q or ar:P (whole numbers, not both 0, "
+                         "e.g. arma:1,1), or none for plain output error") from None
+    return None if kind == "none" else text
+
+
 def fit_command(args) -> int:
     from pvid_jax import __version__, report
     from pvid_jax.loading import load_runs_report
@@ -866,6 +886,7 @@ def fit_command(args) -> int:
         raise UsageError("--closed-loop simulates the whole loop from the forcing function; give --forcing EXPR")
     if args.closed_loop and model.startswith("arx:"):
         raise UsageError(f"--closed-loop applies to the output-error models, not to {model}")
+    noise_model = _parse_noise_model(args.noise_model, model)
     if args.dt is not None and not (math.isfinite(args.dt) and args.dt > 0):
         raise UsageError(f"--dt {args.dt}: give the sample time as a positive number of seconds")
     data = args.data[0] if len(args.data) == 1 else list(args.data)
@@ -886,7 +907,7 @@ def fit_command(args) -> int:
         summary = fit_arx_summary(runs, entry=int(model.split(":")[1]), plant=plant)
     else:
         summary = fit_oe_summary(runs, model=model, delay=delay, starts=args.starts, closed_loop=args.closed_loop,
-                                 plant=plant, progress=progress if long_batch else None)
+                                 plant=plant, noise_model=noise_model, progress=progress if long_batch else None)
     conditions = list(runs.conditions)
     statistics = condition_statistics(summary, conditions)
     comparison = compare_crossover(summary, conditions)
@@ -894,7 +915,8 @@ def fit_command(args) -> int:
         "runs": [_run_document(summary, runs, i) for i in range(runs.n_runs)],
         "conditions": statistics,
         "skipped": [{"file": s.file, "reason": s.reason} for s in skipped],
-        "settings": {**_fit_settings(args, plant), "model": model, "delay": delay, "dt_s": runs.dt},
+        "settings": {**_fit_settings(args, plant), "model": model, "delay": delay, "dt_s": runs.dt,
+                     "noise_model": None if model.startswith("arx:") else noise_model},
         "version": __version__,
     }
     if comparison is not None:
@@ -1046,6 +1068,8 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--delay", default="cubic", metavar="KIND", help="cubic (default), foh, zoh or pade:N")
     fit.add_argument("--plant-num", metavar="C,...", help="plant Yc numerator, descending powers of s")
     fit.add_argument("--plant-den", metavar="C,...", help="plant Yc denominator, descending powers of s (1,0 = 1/s)")
+    fit.add_argument("--noise-model", metavar="SPEC",
+                     help="output-error models: arma:P,Q or ar:P noise model (default arma:1,1), none = plain output error")
     fit.add_argument("--closed-loop", action="store_true", help="fit the whole loop simulated from the forcing")
     fit.add_argument("--starts", type=int, default=8, metavar="N", help="starting delays per run (default 8)")
     fit.add_argument("--json", metavar="FILE", help="write the results as JSON (atomically)")

@@ -2,7 +2,7 @@
 
 See :func:`fit_oe`. One run and one start is a pure JAX function (simulate, whiten,
 project out the initial state and bias, return residuals); the fit of a batch is
-``jax.vmap`` over starts and over runs of optimistix's Levenberg-Marquardt, compiled once
+``jax.vmap`` over starts and over runs of a Levenberg-Marquardt solve, compiled once
 per structure (model, hold, noise model, loop) and data shape.
 """
 
@@ -33,6 +33,15 @@ _RESULT_NAMES = tuple(optx.RESULTS._name_to_item)  # successful, max_steps_reach
 
 DEFAULT_DELAY_RANGE = (0.03, 0.6)
 """s: the default span of the start delays (geometric spacing)."""
+
+DEFAULT_NOISE_MODEL = "arma:1,1"
+"""The default noise model H(q) = (1 + c q^-1)/(1 + d q^-1): the direct prediction-error
+method. Tracking data are closed-loop data, and the disturbances reach the measured output
+through an integrating plant, so the output error is dominated by a slow, nearly integrated
+process; one free pole and one zero whiten it. Measured (README, "Noise models"): on the
+seed loop with white noise at the pilot output it removes the closed-loop bias of plain output
+error (crossover mean error -39 % -> -0.3 %, 24 realisations); on the default campaign it beats
+ARX entry 8 (median 10.3 % vs 11.0 %, p90 17.7 % vs 30.5 %). None gives plain output error."""
 
 LOOP_PADE_ORDER = 6
 """Padé order of the delay inside a simulated closed loop (``closed_loop=True``)."""
@@ -917,7 +926,7 @@ def fit_oe(
     *,
     model,
     delay: str = "cubic",
-    noise_model=None,
+    noise_model=DEFAULT_NOISE_MODEL,
     init="arx",
     starts: int = 8,
     closed_loop: bool = False,
@@ -956,10 +965,12 @@ def fit_oe(
             Measured by this library on ``synthetic.seed_loop()`` (noise-free, truth
             tau = 0.150 s, K = 2, wn = 10 rad/s, zeta = 0.2), model ``"crossover-nm"``:
             HOLD_FIGURES.
-        noise_model: None (output error), ``"ar:p"`` or ``"arma:p,q"``: a discrete noise model
-            H(q) = C(q)/D(q) (monic, stable and minimum phase by a reflection-coefficient
-            parametrisation) whose inverse whitens the output error (Box-Jenkins, the direct
-            prediction-error method).
+        noise_model: ``"arma:p,q"`` (default ``"arma:1,1"``, :data:`DEFAULT_NOISE_MODEL`) or
+            ``"ar:p"``: a discrete noise model H(q) = C(q)/D(q) (monic, stable and minimum
+            phase by a reflection-coefficient parametrisation) whose inverse whitens the
+            output error (Box-Jenkins, the direct prediction-error method); None: plain output
+            error (biased on closed-loop data with remnant; exact and a little faster on
+            noise-free data).
         init: ``"arx"``: fit ARX (Table 1 entry ``init_entry``) to each run, then at each start
             delay fit the model's remaining parameters to the ARX frequency response
             (log-magnitude and phase, weighted by the input's power) as the start; or a dict
@@ -976,8 +987,8 @@ def fit_oe(
             are for Yp·Yc.
         forcing_enters: with ``closed_loop`` and a plant: ``"error"`` (e = f - y) or
             ``"plant-input"`` (y = Yc (u + f), e = -y: a disturbance at the plant input).
-        solver: ``"lm"`` (optimistix Levenberg-Marquardt, default), ``"gauss-newton"``,
-            ``"dogleg"``, or minimisers of the sum of squares: ``"bfgs"``, ``"lbfgs"``,
+        solver: ``"lm"`` (this library's batched Levenberg-Marquardt, default),
+            ``"optimistix-lm"``, ``"gauss-newton"``, ``"dogleg"`` (optimistix), or minimisers of the sum of squares: ``"bfgs"``, ``"lbfgs"``,
             ``"adam"`` (optax).
         max_steps: solver step limit per start; a run that reaches it is flagged
             (``converged`` False), never hidden.

@@ -311,6 +311,7 @@ def test_fit_output_error_crossover_model_recovers_analytic_truth(tmp_path):
         assert record["tau_e"] == pytest.approx(record["tau"], rel=1e-4)
         assert 99.0 < record["vaf"] <= 100.0  # percent, as for ARX
     assert document["settings"]["starts"] == 2 and document["settings"]["model"] == "crossover"
+    assert document["settings"]["noise_model"] == "arma:1,1"  # fit_oe's default, recorded
 
 
 # --------------------------------------------------------------------------- bad input
@@ -371,6 +372,10 @@ BAD_CASES = {
                       "pvid fit: error: --model 'arx:9' is unknown; choose one of: arx:1, arx:2, arx:3, arx:4, "
                       "arx:5, arx:6, arx:7, arx:8, crossover, crossover-nm, precision, precision-k/s, table1:1, "
                       "table1:2, table1:3, table1:4, table1:5, table1:6, table1:7, table1:8"),
+    "unknown noise model": (["{clean}", "--input", "e", "--output", "beta", "--model", "crossover",
+                             "--noise-model", "arma:x"],
+                            "pvid fit: error: --noise-model 'arma:x' is unknown; give arma:P,Q or ar:P (whole "
+                            "numbers, not both 0, e.g. arma:1,1), or none for plain output error"),
     "rounded time": (["{rounded}", "--input", "e", "--output", "beta", "--model", "arx:8"],
                      "pvid fit: error: rounded.csv: column 'time' (time) is not uniform: the step to sample 194 "
                      "(line 196) is 0.084 s, 0.8 % from the mean step 0.0833336585 s (allowed 0.1 %); resample "

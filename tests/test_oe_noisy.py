@@ -1,0 +1,62 @@
+"""fit_oe on noisy closed-loop data: bias, accuracy against ARX entry 8, calibrated errors.
+
+References: the simulation truth of seeded realisations and ARX entry 8 fitted to the same
+runs (issue 3, targets 2-4). Each fixture is one batched fit, shared by its tests.
+"""
+
+import numpy as np
+import pytest
+
+from pvid_jax import fit_arx, synthetic
+from pvid_jax.oe import fit_oe
+
+N_WHITE = 24
+
+
+def _crossover_error(wc, runs):
+    truth = np.array([t["wc"] for t in runs.truth])
+    return 100.0 * (np.asarray(wc) / truth - 1.0)
+
+
+@pytest.fixture(scope="module")
+def white():
+    """24 realisations of the seed loop, white noise at the pilot output (rms = forcing rms)."""
+    runs = synthetic.seed_loop(noise="white", n_runs=N_WHITE, seed=11)
+    return runs, fit_oe(runs, model="crossover-nm"), fit_arx(runs, entry=8)
+
+
+def test_white_noise_default_is_unbiased_and_no_worse_than_arx8(white):
+    # Measured: median |error| 4.54 % (ARX entry 8: 4.82 %), mean -0.28 % +- 1.60 % (s.e.).
+    runs, fit, arx = white
+    assert np.all(fit.converged)
+    error = _crossover_error(fit.crossover()["wc"], runs)
+    arx_error = _crossover_error(arx.crossover()["wc"], runs)
+    assert abs(error.mean()) < 2.5 * error.std(ddof=1) / np.sqrt(N_WHITE)
+    assert np.median(np.abs(error)) <= np.median(np.abs(arx_error))
+    truth_tau = np.array([t["tau"] for t in runs.truth])
+    assert abs(np.mean(fit.tau - truth_tau)) < 2.5 * np.std(fit.tau, ddof=1) / np.sqrt(N_WHITE)
+
+
+@pytest.mark.parametrize("corrected", [True, False])
+def test_reported_standard_errors_match_the_scatter(white, corrected):
+    # Issue 3 target 4: mean reported standard error within a factor 1.5 of the observed scatter
+    # over 24 realisations, for tau and the crossover. Measured: tau 20.4 ms reported (Morelli;
+    # Cramer-Rao 20.0 ms) vs 21.8 ms observed; crossover 0.134 vs 0.163 rad/s.
+    runs, fit, _ = white
+    stderr = fit.stderr if corrected else fit.stderr_cramer_rao
+    crossover = fit.crossover(corrected=corrected)
+    for reported, observed in ((np.mean(stderr["tau"]), np.std(fit.tau, ddof=1)),
+                               (np.mean(crossover["wc_stderr"]), np.std(crossover["wc"], ddof=1))):
+        assert 1 / 1.5 <= reported / observed <= 1.5
+
+
+def test_campaign_default_beats_arx8():
+    # Issue 3 target 3 on 12 runs of the default campaign (remnant and gusts, 8 '3g' + 4
+    # 'level'): the default fit's median and 90th-percentile crossover errors are no worse
+    # than ARX entry 8's on the same runs. Full campaign (README): 10.3 % / 17.7 % vs 11.0 % / 30.5 %.
+    runs = synthetic.campaign().select(list(range(8)) + list(range(33, 37)))
+    fit = fit_oe(runs, model="precision-k/s")
+    error = np.abs(_crossover_error(fit.crossover()["wc"], runs))
+    arx_error = np.abs(_crossover_error(fit_arx(runs, entry=8).crossover()["wc"], runs))
+    assert np.median(error) <= np.median(arx_error)
+    assert np.percentile(error, 90) <= np.percentile(arx_error, 90)
