@@ -125,7 +125,7 @@ def main():
     cfg_model = get_model("precision-k/s")
     cfg = oe._Config(model=cfg_model, hold="cubic", pade_order=0, noise=("none", 0, 0), closed_loop=False,
                      forcing_enters="error", plant=None, loop_pade_order=oe.LOOP_PADE_ORDER, dt=runs.dt, ridge=1e-9)
-    z0, _ = oe._initial_estimates(runs, cfg, init="arx", starts=8, delay_range=oe.DEFAULT_DELAY_RANGE, init_entry=8)
+    z0, _, _ = oe._initial_estimates(runs, cfg, init="arx", starts=8, delay_range=oe.DEFAULT_DELAY_RANGE, init_entry=8)
     with jax.enable_x64(True):
         starts = [[{k: float(v) for k, v in cfg_model.to_physical(z).items()} for z in zr] for zr in z0]
     burn_in = fit.settings["burn_in_samples"]

@@ -442,6 +442,16 @@ def _solve_on(devices, z0, data, **settings):
 
 
 @functools.partial(jax.jit, static_argnames=("cfg",))
+def _start_costs(z0, data, *, cfg):
+    """Cost at every start ``[runs, starts]`` (inf where the simulation is not finite)."""
+    runs, starts = z0.shape[:2]
+    lanes = (jnp.reshape(z0, (runs * starts, -1)), jax.tree.map(lambda v: jnp.repeat(v, starts, axis=0), data))
+    cost = jax.lax.map(lambda lane: jnp.sum(_residual(lane[0], lane[1], cfg) ** 2), lanes,
+                       batch_size=lane_chunk(data["weight"].shape[-1]))
+    return jnp.reshape(jnp.where(jnp.isfinite(cost), cost, jnp.inf), (runs, starts))
+
+
+@functools.partial(jax.jit, static_argnames=("cfg",))
 def _diagnose_batch(z, data, *, cfg):
     """Residuals, simulation errors, linear parameters and the Jacobian dr/dz at z ``[runs, P]``."""
 
@@ -561,7 +571,8 @@ def _freq_fit_batch(z0, grid, log_target, weights, *, model, tau_index, max_step
 
 
 def _initial_estimates(runs: Runs, cfg: _Config, *, init, starts, delay_range, init_entry):
-    """Unconstrained starts ``[runs, starts, P]`` and the ARX crossover guess per run."""
+    """Unconstrained starts ``[runs, starts, P]``, the model's default starts before the
+    frequency-domain fit (same shape) and the start delays."""
     from pvid_jax.analysis import crossover
     from pvid_jax.arx import fit_arx
 
@@ -597,6 +608,7 @@ def _initial_estimates(runs: Runs, cfg: _Config, *, init, starts, delay_range, i
                                          tau=float(tau) if model.delay else 0.15,
                                          neuromuscular=_arx_shape_guess(arx, i, wc0[i], runs.dt))
             starts_z[i, k, : model.n_params] = model.to_unconstrained(p)
+    fallback = starts_z.copy()
     if init == "arx":
         target_phase = np.unwrap(np.angle(response), axis=-1)
         with float64():
@@ -617,7 +629,7 @@ def _initial_estimates(runs: Runs, cfg: _Config, *, init, starts, delay_range, i
         use = good[:, None, None] & np.all(np.isfinite(fitted), axis=-1, keepdims=True)
         starts_z[:, :, : model.n_params] = np.where(use, fitted, starts_z[:, :, : model.n_params])
         starts_z[:, :, cfg.n_model:] = _arx_noise_start(arx, cfg.noise)[:, None, :]
-    return starts_z, delays
+    return starts_z, fallback, delays
 
 
 def _arx_noise_start(arx, noise) -> np.ndarray:
@@ -1052,12 +1064,16 @@ def fit_oe(
             raise DataError(f"run {name!r}: {length} samples leave too few after a burn-in of {burn_in_samples} "
                             f"for {cfg.n_params} parameters")
     data = _prepare_data(runs, cfg, burn_in_samples)
-    z0, delays = _initial_estimates(runs, cfg, init=init, starts=int(starts), delay_range=delay_range,
-                                    init_entry=init_entry)
+    z0, fallback, delays = _initial_estimates(runs, cfg, init=init, starts=int(starts), delay_range=delay_range,
+                                              init_entry=init_entry)
     if runs_per_call is None and progress is not None:
         runs_per_call = max(1, 4 * lane_chunk(runs.n_samples) // int(starts))
     with float64():
         jdata = {k: jnp.asarray(v) for k, v in data.items()}
+        # A start the data cannot simulate (the frequency-domain fit can push a mode the input
+        # never excites to an absurd value) is replaced by the model's default start.
+        simulable = np.isfinite(np.asarray(_start_costs(jnp.asarray(z0), jdata, cfg=cfg)))
+        z0 = np.where(simulable[..., None], z0, fallback)
         z, cost, code, steps = _solve_in_calls(device_list, z0, jdata, runs_per_call, progress, cfg=cfg, solver=solver,
                                                max_steps=int(max_steps), rtol=float(rtol), atol=float(atol))
     finite = np.isfinite(cost) & np.all(np.isfinite(z), axis=-1)

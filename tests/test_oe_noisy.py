@@ -60,3 +60,30 @@ def test_campaign_default_beats_arx8():
     arx_error = np.abs(_crossover_error(fit_arx(runs, entry=8).crossover()["wc"], runs))
     assert np.median(error) <= np.median(arx_error)
     assert np.percentile(error, 90) <= np.percentile(arx_error, 90)
+
+
+def test_real_first_order_trials(cphs_dir):
+    # Issue 3 target 5 on two trials per person of the cphs2017 fo task (Yc = 1/s, 60 Hz):
+    # every trial converges, delays are plausible, the fitted Yp agrees with the Fourier ratio
+    # U/E at the excited sines over the two steady periods (the data set's non-parametric
+    # reference), and one person's crossovers agree. Measured: tau 0.243, 0.086 (flagged
+    # delay_identifiable False), 0.163, 0.152 s; median differences 0.8-2.3 dB and 3-24 deg.
+    import pvid_jax as pv
+
+    files = [f for person in ("dp", "ef") for f in sorted(cphs_dir.glob(f"{person}/*_fo_*.csv"))[:2]]
+    runs = pv.load_runs(files, input="ref - q", output="inp", columns="time,realtime,ref,inp,dis,q")
+    fit = fit_oe(runs, model="precision", plant=((1.0,), (1.0, 0.0)))
+    assert np.all(fit.converged)
+    assert np.all((fit.tau > 0.07) & (fit.tau < 0.45))  # "roughly 0.1-0.45 s"
+    assert not np.any(fit.delay_identifiable[fit.tau < 0.1])  # the low one is flagged
+    primes = np.array([2, 3, 5, 7, 11, 13, 17, 19, 23, 29, 31])
+    first, count = int(round(5.0 / runs.dt)), int(round(40.0 / runs.dt))  # t = 5..45 s: 2 whole periods
+    bins = primes * 2  # 0.05 Hz x prime over 40 s
+    ratio = (np.fft.rfft(runs.output[:, first:first + count], axis=1)[:, bins]
+             / np.fft.rfft(runs.input[:, first:first + count], axis=1)[:, bins])
+    response = fit.frequency_response(2 * np.pi * 0.05 * primes, open_loop=False)
+    assert np.all(np.median(np.abs(20 * np.log10(np.abs(response / ratio))), axis=1) < 3.0)
+    assert np.all(np.median(np.abs(np.degrees(np.angle(response / ratio))), axis=1) < 25.0)
+    wc = fit.crossover()["wc"]
+    for person in (slice(0, 2), slice(2, 4)):
+        assert abs(wc[person][0] - wc[person][1]) < 0.25 * wc[person].mean()
