@@ -826,8 +826,8 @@ class OEFit:
             residuals (the reported default); stderr_cramer_rao: the uncorrected bounds.
         covariance, covariance_cramer_rao: ``[runs, P, P]`` over ``model.param_names``.
         correlation: ``[runs, P, P]`` parameter correlations (from ``covariance``).
-        delay_identifiable: ``[runs]`` False where |corr(tau, other)| > 0.95 or
-            stderr(tau) > 0.5·tau.
+        delay_identifiable: ``[runs]`` False where |corr(tau, other)| > 0.95,
+            stderr(tau) > 0.5·tau, or tau < dt/10 (driven to its lower bound, zero).
         x0: ``[runs, n]`` initial state; bias: ``[runs, channels]`` output bias.
         noise_C, noise_D: ``[runs, q+1]``, ``[runs, p+1]`` monic noise polynomials (q^-1).
         names, conditions: per run. settings: the options used.
@@ -1134,7 +1134,8 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
     if model.delay:
         t = model.param_names.index("tau")
         others = np.delete(np.abs(corr[:, t, :]), t, axis=1)
-        identifiable = (np.nanmax(others, axis=1) <= 0.95) & (sd[:, t] <= 0.5 * tau)
+        # a delay driven to zero (its lower bound) is not identified, whatever its tiny s.e.
+        identifiable = (np.nanmax(others, axis=1) <= 0.95) & (sd[:, t] <= 0.5 * tau) & (tau >= 0.1 * runs.dt)
     else:
         identifiable = np.zeros(n_runs, bool)
     n_states = beta.shape[1] - channels

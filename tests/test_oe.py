@@ -69,3 +69,13 @@ def test_new_data_of_the_same_shape_does_not_recompile():
     assert _solve_batch._cache_size() == compiled
     # the default noise model whitens the cubic hold's tiny interpolation error: 2e-4 measured
     np.testing.assert_allclose(fit.params["wc"], 2.5, rtol=1e-3)
+
+
+def test_delay_identifiability_flag():
+    # A 2.5-sample delay is identified; a zero delay (the truth here) is driven to the bound and flagged.
+    runs = _crossover_runs(2.0, 0.2083, seeds=[4, 5])
+    assert np.all(fit_oe(runs, model="crossover", starts=2).delay_identifiable)
+    zero = _crossover_runs(2.0, 0.0, seeds=[4, 5])
+    fit = fit_oe(zero, model="crossover", starts=2)
+    np.testing.assert_allclose(fit.tau, 0.0, atol=DT / 10)
+    assert not np.any(fit.delay_identifiable)
