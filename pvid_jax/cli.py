@@ -277,9 +277,11 @@ def fit_arx_summary(runs, *, entry: int, plant=None, omega=CURVE_OMEGA) -> FitSu
 
 
 def fit_oe_summary(runs, *, model: str, delay: str = "cubic", starts: int = 8, closed_loop: bool = False,
-                   plant=None, noise_model="default", omega=CURVE_OMEGA, progress: Progress | None = None,
+                   plant=None, noise_model, omega=CURVE_OMEGA, progress: Progress | None = None,
                    chunk: int = CHUNK) -> FitSummary:
     """The continuous-delay output-error fit (pvid_jax.oe.fit_oe) as a :class:`FitSummary`.
+
+    ``noise_model`` as for fit_oe (:func:`_parse_noise_model` resolves the command's option).
 
     Batches longer than ``chunk`` runs are fitted in groups of ``chunk`` runs (fit_oe's
     ``runs_per_call``: one compilation, the same results) with a progress line per group.
@@ -288,11 +290,9 @@ def fit_oe_summary(runs, *, model: str, delay: str = "cubic", starts: int = 8, c
     if oe is None:
         raise UsageError(f"--model {model!r} needs the output-error estimator (pvid_jax.oe), which this "
                          f"installation lacks; use one of {', '.join(ARX_MODELS)}")
-    options = dict(model=model, delay=delay, starts=starts, closed_loop=closed_loop)
+    options = dict(model=model, delay=delay, starts=starts, closed_loop=closed_loop, noise_model=noise_model)
     if plant is not None:
         options["plant"] = plant
-    if noise_model != "default":  # else fit_oe's default
-        options["noise_model"] = noise_model
     n = runs.n_runs
     if n > chunk and progress is not None:
         options.update(runs_per_call=chunk, progress=lambda done, total: progress(
@@ -816,8 +816,8 @@ def reproduce(out: Path, *, seed: int = 0, with_oe: bool = False, progress: Prog
 
 
 def _reproduce_oe_options(runs) -> dict:
-    """Options of the output-error fit in ``pvid reproduce`` (closed loop when the forcing is known)."""
-    return {"starts": 4}
+    """Options of the output-error fit in ``pvid reproduce``: fit_oe's default noise model, 4 starts."""
+    return {"starts": 4, "noise_model": _parse_noise_model(None, "precision-k/s")}
 
 
 # --------------------------------------------------------------------------- pvid fit
@@ -851,7 +851,8 @@ def _check_run_lengths(runs, model: str, input_expr: str, output_expr: str):
 
 
 def _parse_noise_model(text, model: str):
-    """--noise-model: None -> fit_oe's default; "none" -> plain output error."""
+    """--noise-model as fit_oe's noise_model: not given -> fit_oe's default (None for ARX);
+    "none" -> None (plain output error)."""
     if text is None:
         if model.startswith("arx:"):
             return None
@@ -916,7 +917,7 @@ def fit_command(args) -> int:
         "conditions": statistics,
         "skipped": [{"file": s.file, "reason": s.reason} for s in skipped],
         "settings": {**_fit_settings(args, plant), "model": model, "delay": delay, "dt_s": runs.dt,
-                     "noise_model": None if model.startswith("arx:") else noise_model},
+                     "noise_model": noise_model},
         "version": __version__,
     }
     if comparison is not None:

@@ -38,7 +38,7 @@ DEFAULT_NOISE_MODEL = "arma:1,1"
 """The default noise model H(q) = (1 + c q^-1)/(1 + d q^-1): the direct prediction-error
 method. Tracking data are closed-loop data, and the disturbances reach the measured output
 through an integrating plant, so the output error is dominated by a slow, nearly integrated
-process; one free pole and one zero whiten it. Measured (README, "Noise models"): on the
+process; one free pole and one zero whiten it. Measured (README, "Noisy, closed-loop data"): on the
 seed loop with white noise at the pilot output it removes the closed-loop bias of plain output
 error (crossover mean error -39 % -> -0.3 %, 24 realisations); on the default campaign it beats
 ARX entry 8 (median 10.3 % vs 11.0 %, p90 17.7 % vs 30.5 %). None gives plain output error."""
@@ -360,14 +360,22 @@ def lane_chunk(n_samples: int) -> int:
     return max(1, min(LANE_CHUNK, (LANE_CHUNK * 2048) // max(int(n_samples), 1)))
 
 
-def _solve_lanes(z0, data, *, cfg, solver, max_steps, rtol, atol):
-    """z0 ``[runs, starts, P]``, data leaves ``[runs, ...]`` -> per run and start results."""
+def _map_lanes(one, z0, data):
+    """``one(z, run_data)`` over every run and start, in groups of :func:`lane_chunk` lanes.
+
+    z0 ``[runs, starts, P]``, data leaves ``[runs, ...]`` -> outputs ``[runs, starts, ...]``.
+    """
     runs, starts = z0.shape[:2]
-    one = functools.partial(_solve_one, cfg=cfg, solver=solver, max_steps=max_steps, rtol=rtol, atol=atol)
     lanes = (jnp.reshape(z0, (runs * starts, -1)),
              jax.tree.map(lambda v: jnp.repeat(v, starts, axis=0), data))
     out = jax.lax.map(lambda lane: one(*lane), lanes, batch_size=lane_chunk(data["weight"].shape[-1]))
     return jax.tree.map(lambda v: jnp.reshape(v, (runs, starts) + v.shape[1:]), out)
+
+
+def _solve_lanes(z0, data, *, cfg, solver, max_steps, rtol, atol):
+    """Solver results per run and start (:func:`_map_lanes` of :func:`_solve_one`)."""
+    one = functools.partial(_solve_one, cfg=cfg, solver=solver, max_steps=max_steps, rtol=rtol, atol=atol)
+    return _map_lanes(one, z0, data)
 
 
 _solve_batch = jax.jit(_solve_lanes, static_argnames=("cfg", "solver", "max_steps", "rtol", "atol"))
@@ -444,11 +452,8 @@ def _solve_on(devices, z0, data, **settings):
 @functools.partial(jax.jit, static_argnames=("cfg",))
 def _start_costs(z0, data, *, cfg):
     """Cost at every start ``[runs, starts]`` (inf where the simulation is not finite)."""
-    runs, starts = z0.shape[:2]
-    lanes = (jnp.reshape(z0, (runs * starts, -1)), jax.tree.map(lambda v: jnp.repeat(v, starts, axis=0), data))
-    cost = jax.lax.map(lambda lane: jnp.sum(_residual(lane[0], lane[1], cfg) ** 2), lanes,
-                       batch_size=lane_chunk(data["weight"].shape[-1]))
-    return jnp.reshape(jnp.where(jnp.isfinite(cost), cost, jnp.inf), (runs, starts))
+    cost = _map_lanes(lambda z, d: jnp.sum(_residual(z, d, cfg) ** 2), z0, data)
+    return jnp.where(jnp.isfinite(cost), cost, jnp.inf)
 
 
 @functools.partial(jax.jit, static_argnames=("cfg",))
