@@ -201,17 +201,10 @@ def _closed_loop(cfg: _Config, params):
 # ---------------------------------------------------------------------------------------------
 
 
-def _evaluate(z, data, cfg: _Config):
-    """Prediction errors of one run for unconstrained parameters z.
-
-    data: dict with ``u`` (input) ``[N]``, ``y`` measured outputs ``[channels, N]``,
-    ``f`` (forcing) ``[N]``, ``weight`` ``[N]`` (0 on padded / burn-in samples), ``scale``
-    ``[channels]`` (rms of each measured output).
-
-    Returns dict: residual ``[channels·N]`` (whitened, weighted, scaled, initial state and
-    bias projected out), simulation error ``[channels, N]`` (data units, unwhitened),
-    beta (x0 then one bias per channel).
-    """
+def _system(z, data, cfg: _Config):
+    """Whitened, weighted, scaled target t ``[channels·N]`` and linear-parameter columns Phi
+    ``[channels·N, n + channels]`` (initial state, then one bias per channel) of one run, and
+    the unwhitened targets and columns per channel. The prediction errors are t - Phi·beta."""
     model = cfg.model
     params = model.to_physical(z[: cfg.n_model])
     z_noise = z[cfg.n_model:]
@@ -244,17 +237,47 @@ def _evaluate(z, data, cfg: _Config):
         filtered = _noise.whiten(cfg.noise, z_noise, stacked) * weight[:, None]
         whitened_targets.append(filtered[:, 0])
         whitened_bases.append(filtered[:, 1:])
-    t = jnp.concatenate(whitened_targets)
-    Phi = jnp.concatenate(whitened_bases, axis=0)
-    # Variable projection with column equilibration and a tiny ridge: an integrator state and
-    # a bias are (nearly) collinear, the ridge picks the smallest-norm split between them.
+    return jnp.concatenate(whitened_targets), jnp.concatenate(whitened_bases, axis=0), targets, bases
+
+
+def _least_squares(Phi, ridge):
+    """``b -> beta`` minimising |b - Phi·beta|², with column equilibration and a tiny ridge: an
+    integrator state and a bias are (nearly) collinear, the ridge picks the smallest-norm split."""
     gram = Phi.T @ Phi
     column = jnp.sqrt(jnp.diag(gram)) + 1e-300
-    normalised = gram / jnp.outer(column, column) + cfg.ridge * jnp.eye(gram.shape[0])
-    beta = cholesky_solve(normalised, (Phi.T @ t) / column) / column
-    residual = t - Phi @ beta
-    simulation_error = jnp.stack([targets[c] - bases[c] @ beta for c in range(channels)])
-    return {"residual": residual, "simulation_error": simulation_error, "beta": beta}
+    normalised = gram / jnp.outer(column, column) + ridge * jnp.eye(gram.shape[0])
+    return lambda b: cholesky_solve(normalised, (Phi.T @ b) / column) / column
+
+
+def _evaluate(z, data, cfg: _Config):
+    """Prediction errors of one run for unconstrained parameters z (variable projection).
+
+    data: dict with ``u`` (input) ``[N]``, ``y`` measured outputs ``[channels, N]``,
+    ``f`` (forcing) ``[N]``, ``weight`` ``[N]`` (0 on padded / burn-in samples), ``scale``
+    ``[channels]`` (rms of each measured output).
+
+    Returns dict: residual ``[channels·N]`` (whitened, weighted, scaled, initial state and
+    bias projected out), simulation error ``[channels, N]`` (data units, unwhitened),
+    beta (x0 then one bias per channel).
+    """
+    t, Phi, targets, bases = _system(z, data, cfg)
+    beta = _least_squares(Phi, cfg.ridge)(t)
+    simulation_error = jnp.stack([target - basis @ beta for target, basis in zip(targets, bases)])
+    return {"residual": t - Phi @ beta, "simulation_error": simulation_error, "beta": beta}
+
+
+def _linearize(z, data, cfg: _Config):
+    """Residual at z and Kaufman's variable-projection Jacobian: the derivative of the whitened
+    prediction error with the initial state and bias held at their fitted values, projected
+    off their columns. The gradient Jᵀr is exact; the forward passes go through the
+    simulation only, not through the projection."""
+    basis = jnp.eye(z.shape[0], dtype=z.dtype)
+    (t, Phi), (dt, dPhi) = jax.vmap(lambda v: jax.jvp(lambda x: _system(x, data, cfg)[:2], (z,), (v,)),
+                                    out_axes=((None, None), (1, 2)))(basis)
+    solve = _least_squares(Phi, cfg.ridge)
+    beta = solve(t)
+    d_error = dt - jnp.einsum("mkp,k->mp", dPhi, beta)
+    return t - Phi @ beta, d_error - Phi @ jax.vmap(solve, in_axes=1, out_axes=1)(d_error)
 
 
 def _residual(z, data, cfg):
@@ -291,55 +314,123 @@ def _result_code(result):
     return code
 
 
-def _levenberg_marquardt(residual, z0, max_steps, rtol, atol):
-    """Levenberg-Marquardt on one run and start, stopping on the relative cost decrease.
+def _cost_of(r):
+    c = jnp.sum(r**2)
+    return jnp.where(jnp.isfinite(c), c, jnp.inf)
+
+
+def _jvp_linearize(residual):
+    """``z -> (residual(z), dr/dz)`` by forward mode, one pass per parameter."""
+
+    def linearize(z):
+        basis = jnp.eye(z.shape[0], dtype=z.dtype)
+        return jax.vmap(lambda v: jax.jvp(residual, (z,), (v,)), out_axes=(None, 1))(basis)
+
+    return linearize
+
+
+def _lm_step(linearize, residual, z, lam, rtol, atol):
+    """One Levenberg-Marquardt iteration from z with damping lam: (z, cost, lam, done) after it.
+
+    ``linearize(z)`` gives the residual and its Jacobian (or an approximation of it).
 
     Marquardt's scaling (damping lam·diag(JᵀJ)), lam divided by 3 on an accepted step and
-    multiplied by 4 on a rejected one. Converged when an accepted step lowers the cost by
-    less than ``rtol`` relative (or the cost is below ``atol``), or when the damped step has
-    shrunk below ``rtol`` of the parameters without lowering the cost. A parameter running
-    off along a flat valley (a lead time constant going to 0 under its exp transform) then
-    stops instead of crawling to the step limit; it is reported by the correlation report.
+    multiplied by 4 on a rejected one. Done when an accepted step lowers the cost by less than
+    ``rtol`` relative (or the cost is below ``atol``), or when the damped step has shrunk below
+    ``rtol`` of the parameters without lowering the cost. A parameter running off along a flat
+    valley (a lead time constant going to 0 under its exp transform) then stops instead of
+    crawling to the step limit; it is reported by the correlation report.
     """
-    eye = jnp.eye(z0.shape[0], dtype=z0.dtype)
+    eye = jnp.eye(z.shape[0], dtype=z.dtype)
+    r, J = linearize(z)
+    cost = _cost_of(r)
+    H = J.T @ J
+    g = J.T @ r
+    scale = jnp.diag(H) + 1e-12 * jnp.max(jnp.diag(H)) + 1e-300
+    step = -cholesky_solve(H + lam * jnp.diag(scale) + 1e-14 * jnp.max(scale) * eye, g)
+    trial = z + step
+    trial_cost = _cost_of(residual(trial))
+    accept = trial_cost < cost
+    decrease = (cost - trial_cost) / jnp.maximum(cost, 1e-300)
+    tiny_step = jnp.max(jnp.abs(step)) <= rtol * (1.0 + jnp.max(jnp.abs(z)))
+    done = (accept & (decrease < rtol) & (lam <= 1.0)) | (trial_cost < atol) | (~accept & tiny_step)
+    z = jnp.where(accept, trial, z)
+    cost = jnp.where(accept, trial_cost, cost)
+    lam = jnp.clip(jnp.where(accept, lam / 3.0, lam * 4.0), 1e-12, 1e12)
+    return z, cost, lam, done
 
-    def cost_of(r):
-        c = jnp.sum(r**2)
-        return jnp.where(jnp.isfinite(c), c, jnp.inf)
+
+LM_START_DAMPING = 1e-3
+
+
+def _levenberg_marquardt(residual, z0, max_steps, rtol, atol):
+    """:func:`_lm_step` from z0 until done or ``max_steps``: (z, cost, result code, steps)."""
+    linearize = _jvp_linearize(residual)
 
     def body(state):
-        z, r, cost, lam, _, steps = state
-        J = jax.jacfwd(residual)(z)
-        H = J.T @ J
-        g = J.T @ r
-        scale = jnp.diag(H) + 1e-12 * jnp.max(jnp.diag(H)) + 1e-300
-        step = -cholesky_solve(H + lam * jnp.diag(scale) + 1e-14 * jnp.max(scale) * eye, g)
-        trial = z + step
-        trial_r = residual(trial)
-        trial_cost = cost_of(trial_r)
-        accept = trial_cost < cost
-        decrease = (cost - trial_cost) / jnp.maximum(cost, 1e-300)
-        tiny_step = jnp.max(jnp.abs(step)) <= rtol * (1.0 + jnp.max(jnp.abs(z)))
-        done = (accept & (decrease < rtol) & (lam <= 1.0)) | (trial_cost < atol) | (~accept & tiny_step)
-        z = jnp.where(accept, trial, z)
-        r = jnp.where(accept, trial_r, r)
-        cost = jnp.where(accept, trial_cost, cost)
-        lam = jnp.clip(jnp.where(accept, lam / 3.0, lam * 4.0), 1e-12, 1e12)
-        return z, r, cost, lam, done, steps + 1
+        z, _, lam, _, steps = state
+        return (*_lm_step(linearize, residual, z, lam, rtol, atol), steps + 1)
 
     def cond(state):
-        return ~state[4] & (state[5] < max_steps)
+        return ~state[3] & (state[4] < max_steps) & jnp.isfinite(state[1])
 
-    r0 = residual(z0)
-    init = (z0, r0, cost_of(r0), jnp.asarray(1e-3, z0.dtype), jnp.asarray(False), jnp.asarray(0))
-    z, _, cost, _, done, steps = jax.lax.while_loop(cond, body, init)
-    code = jnp.where(done, _RESULT_NAMES.index("successful"), _RESULT_NAMES.index("nonlinear_max_steps_reached"))
-    return z, cost, code.astype(jnp.int32), steps
+    init = (z0, _cost_of(residual(z0)), jnp.asarray(LM_START_DAMPING, z0.dtype), jnp.asarray(False), jnp.asarray(0))
+    z, cost, _, done, steps = jax.lax.while_loop(cond, body, init)
+    return z, cost, _lm_code(done), steps
+
+
+def _lm_code(done):
+    successful = _RESULT_NAMES.index("successful")
+    return jnp.where(done, successful, _RESULT_NAMES.index("nonlinear_max_steps_reached")).astype(jnp.int32)
+
+
+def _lm_pool(z0, data, *, cfg, max_steps, rtol, atol):
+    """:func:`_lm_step` on every run and start, :func:`lane_chunk` lanes stepping together.
+
+    A lane that stops hands its slot to the next waiting lane, so the batch runs for about
+    (total steps) / (slots) iterations instead of every group waiting for its slowest lane.
+    Each lane's iterations are the same whatever shares the batch with it.
+
+    z0 ``[runs, starts, P]``, data leaves ``[runs, ...]`` -> z, cost, code, steps per run and start.
+    """
+    runs, starts, P = z0.shape
+    lanes = runs * starts
+    slots = min(lane_chunk(data["weight"].shape[-1]), lanes)
+    lane_z0 = jnp.reshape(z0, (lanes, P))
+
+    def step(z, lam, lane):
+        run_data = jax.tree.map(lambda v: v[lane // starts], data)
+        return _lm_step(lambda x: _linearize(x, run_data, cfg), lambda x: _residual(x, run_data, cfg),
+                        z, lam, rtol, atol)
+
+    def body(state):
+        slot_lane, z, lam, steps, waiting, out = state
+        z, cost, lam, done = jax.vmap(step)(z, lam, jnp.minimum(slot_lane, lanes - 1))
+        steps = steps + 1
+        # a lane whose start cannot be simulated stops at once (infinite cost, not converged)
+        stops = (slot_lane < lanes) & (done | (steps >= max_steps) | ~jnp.isfinite(cost))
+        at = jnp.where(stops, slot_lane, lanes)  # out of range: dropped
+        out = tuple(o.at[at].set(v, mode="drop") for o, v in zip(out, (z, cost, _lm_code(done), steps)))
+        refill = jnp.where(stops, waiting + jnp.cumsum(stops) - 1, slot_lane)
+        fresh = stops[:, None]
+        z = jnp.where(fresh, lane_z0[jnp.minimum(refill, lanes - 1)], z)
+        lam = jnp.where(stops, LM_START_DAMPING, lam)
+        steps = jnp.where(stops, 0, steps)
+        return refill, z, lam, steps, waiting + jnp.sum(stops), out
+
+    def cond(state):
+        return jnp.any(state[0] < lanes)
+
+    out = (jnp.zeros_like(lane_z0), jnp.full(lanes, jnp.inf, lane_z0.dtype), jnp.zeros(lanes, jnp.int32),
+           jnp.zeros(lanes, jnp.int32))
+    init = (jnp.arange(slots), lane_z0[:slots], jnp.full(slots, LM_START_DAMPING, lane_z0.dtype),
+            jnp.zeros(slots, jnp.int32), jnp.asarray(slots), out)
+    out = jax.lax.while_loop(cond, body, init)[-1]
+    return tuple(jnp.reshape(v, (runs, starts) + v.shape[1:]) for v in out)
 
 
 def _solve_one(z0, data, cfg, solver, max_steps, rtol, atol):
-    if solver == "lm":
-        return _levenberg_marquardt(lambda z: _residual(z, data, cfg), z0, max_steps, rtol, atol)
+    """An optimistix solver on one run and start."""
     fn = lambda z, args: _residual(z, args, cfg)
     sol = optx.least_squares(fn, _make_solver(solver, rtol, atol), z0, args=data, max_steps=max_steps,
                              throw=False, options={"jac": "fwd"})
@@ -350,9 +441,9 @@ def _solve_one(z0, data, cfg, solver, max_steps, rtol, atol):
 
 
 LANE_CHUNK = 32
-"""Runs x starts solved together in one vmapped group (records of up to 2048 samples);
-groups run one after another (lax.map). Bounds memory, and lets a group stop when its own
-lanes have converged."""
+"""Runs x starts solved together, vmapped (records of up to 2048 samples): the slots of
+:func:`_lm_pool`, or groups run one after another (lax.map) for the optimistix solvers and
+the start costs. Bounds memory."""
 
 
 def lane_chunk(n_samples: int) -> int:
@@ -373,7 +464,10 @@ def _map_lanes(one, z0, data):
 
 
 def _solve_lanes(z0, data, *, cfg, solver, max_steps, rtol, atol):
-    """Solver results per run and start (:func:`_map_lanes` of :func:`_solve_one`)."""
+    """Solver results per run and start: :func:`_lm_pool`, or :func:`_map_lanes` of
+    :func:`_solve_one` for the optimistix solvers."""
+    if solver == "lm":
+        return _lm_pool(z0, data, cfg=cfg, max_steps=max_steps, rtol=rtol, atol=atol)
     one = functools.partial(_solve_one, cfg=cfg, solver=solver, max_steps=max_steps, rtol=rtol, atol=atol)
     return _map_lanes(one, z0, data)
 
@@ -541,15 +635,23 @@ def _arx_shape_guess(arx, i, crossover, dt):
     return fallback if best is None else best[0]
 
 
+START_PRIOR = 0.05
+"""Weight of the start fit's pull towards the model's default start, per unconstrained
+(log) parameter: one e-fold costs as much as a 5 % misfit at one frequency. Without it a
+start delay the data do not support is compensated by running parameters off (wn -> 1e100,
+zeta -> 1e-100), and the solver cannot come back from there (zero gradient under exp)."""
+
+
 def _freq_residual(z_free, args, model, tau_index):
-    z0, grid, log_target, weights = args
+    z0, grid, log_target, weights, free_start = args
     z = jnp.concatenate([z_free[:tau_index], z0[tau_index:tau_index + 1], z_free[tau_index:]]) \
         if tau_index is not None else z_free
     params = model.to_physical(z)
     response = model.frequency_response(params, grid)
     magnitude = jnp.log(jnp.abs(response))
     phase = model.phase(params, grid)
-    return jnp.concatenate([weights * (magnitude - log_target[0]), weights * (phase - log_target[1])])
+    return jnp.concatenate([weights * (magnitude - log_target[0]), weights * (phase - log_target[1]),
+                            START_PRIOR * (z_free - free_start)])
 
 
 @functools.partial(jax.jit, static_argnames=("model", "tau_index", "max_steps"))
@@ -558,7 +660,7 @@ def _freq_fit_batch(z0, grid, log_target, weights, *, model, tau_index, max_step
 
     def one(z_start, target, weight):
         free = z_start if tau_index is None else jnp.concatenate([z_start[:tau_index], z_start[tau_index + 1:]])
-        args = (z_start, grid, target, weight)
+        args = (z_start, grid, target, weight, free)
         fn = lambda zf: _freq_residual(zf, args, model, tau_index)
         value, cost, _, _ = _levenberg_marquardt(fn, free, max_steps, 1e-6, 1e-8)
         start_cost = jnp.sum(fn(free) ** 2)
