@@ -16,13 +16,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
+from scipy import special
 
 from pvid_jax import _noise, _uncertainty
 from pvid_jax._linalg import cholesky_solve
 from pvid_jax._numerics import float64
 from pvid_jax.analysis import first_crossing
 from pvid_jax.delay import discretize, forced_response, free_response, pade_coefficients
-from pvid_jax.models import Model, get_model
+from pvid_jax.models import DELAY_SCALE, Model, get_model
 from pvid_jax.runs import DataError, Runs
 
 __all__ = ["FittedModel", "OEFit", "fit_oe"]
@@ -41,7 +42,7 @@ through an integrating plant, so the output error is dominated by a slow, nearly
 process; one free pole and one zero whiten it. Measured (README, "Noisy, closed-loop data"): on the
 seed loop with white noise at the pilot output it removes the closed-loop bias of plain output
 error (crossover mean error -39 % -> -0.3 %, 24 realisations); on the default campaign it beats
-ARX entry 8 (median 10.3 % vs 11.0 %, p90 17.7 % vs 30.5 %). None gives plain output error."""
+ARX entry 8 (median 10.4 % vs 11.0 %, p90 18.3 % vs 30.5 %). None gives plain output error."""
 
 LOOP_PADE_ORDER = 6
 """Padé order of the delay inside a simulated closed loop (``closed_loop=True``)."""
@@ -774,9 +775,7 @@ def _physical_derivative(model: Model, z):
         if kind == "positive":
             out.append(np.exp(value))
         elif kind == "delay":
-            from pvid_jax.models import DELAY_SCALE
-
-            out.append(DELAY_SCALE / (1.0 + np.exp(-value)))
+            out.append(DELAY_SCALE * special.expit(value))  # d softplus = logistic, no overflow
         else:
             out.append(1.0)
     return np.array(out)
@@ -1244,7 +1243,8 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
         t = model.param_names.index("tau")
         others = np.delete(np.abs(corr[:, t, :]), t, axis=1)
         # a delay driven to zero (its lower bound) is not identified, whatever its tiny s.e.
-        identifiable = (np.nanmax(others, axis=1) <= 0.95) & (sd[:, t] <= 0.5 * tau) & (tau >= 0.1 * runs.dt)
+        worst = np.max(np.nan_to_num(others, nan=1.0), axis=1)  # undefined correlation: not identified
+        identifiable = (worst <= 0.95) & (sd[:, t] <= 0.5 * tau) & (tau >= 0.1 * runs.dt)
     else:
         identifiable = np.zeros(n_runs, bool)
     n_states = beta.shape[1] - channels

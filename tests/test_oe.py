@@ -38,6 +38,19 @@ def test_seed_loop_noise_free_crossover_nm():
     assert fit.crossover()["wc"][0] == pytest.approx(truth["wc"], rel=3e-3)
 
 
+def test_clean_campaign_precision_k_s():
+    # The campaign without remnant and gusts (truth from the fine-grid simulation). Runs 33,
+    # 35, 38 and 42 once ended at the step limit: the frequency-domain start fit had run the
+    # large-delay starts to wn ~ 1e100 and the ARX starts into poor minima. Measured on all 43
+    # runs: crossover error median 0.001 %, every run converged; tau 0.8-1.8 ms low on these six.
+    runs = synthetic.campaign(remnant=False, gusts=False).select([0, 1, 33, 35, 38, 42])
+    fit = fit_oe(runs, model="precision-k/s", noise_model=None)
+    truth = runs.truth
+    assert fit.converged.all()
+    np.testing.assert_allclose(fit.crossover()["wc"], [t["wc"] for t in truth], rtol=1e-4)
+    np.testing.assert_allclose(fit.tau, [t["tau"] for t in truth], atol=2e-3)  # issue 3 target 1's bound
+
+
 def test_fractional_delay_recovered_and_batch_equals_single():
     runs = _crossover_runs(2.0, 0.2083, seeds=[1, 2, 3])
     batch = fit_oe(runs, model="crossover", starts=2)

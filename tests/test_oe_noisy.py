@@ -53,7 +53,7 @@ def test_reported_standard_errors_match_the_scatter(white, corrected):
 def test_campaign_default_beats_arx8():
     # Issue 3 target 3 on 12 runs of the default campaign (remnant and gusts, 8 '3g' + 4
     # 'level'): the default fit's median and 90th-percentile crossover errors are no worse
-    # than ARX entry 8's on the same runs. Full campaign (README): 10.3 % / 17.7 % vs 11.0 % / 30.5 %.
+    # than ARX entry 8's on the same runs. Full campaign (README): 10.4 % / 18.3 % vs 11.0 % / 30.5 %.
     runs = synthetic.campaign().select(list(range(8)) + list(range(33, 37)))
     fit = fit_oe(runs, model="precision-k/s")
     error = np.abs(_crossover_error(fit.crossover()["wc"], runs))
