@@ -272,9 +272,7 @@ def _linearize(z, data, cfg: _Config):
     prediction error with the initial state and bias held at their fitted values, projected
     off their columns. The gradient Jᵀr is exact; the forward passes go through the
     simulation only, not through the projection."""
-    basis = jnp.eye(z.shape[0], dtype=z.dtype)
-    (t, Phi), (dt, dPhi) = jax.vmap(lambda v: jax.jvp(lambda x: _system(x, data, cfg)[:2], (z,), (v,)),
-                                    out_axes=((None, None), (1, 2)))(basis)
+    (t, Phi), (dt, dPhi) = _forward_mode(lambda x: _system(x, data, cfg)[:2], z, (1, 2))
     solve = _least_squares(Phi, cfg.ridge)
     beta = solve(t)
     d_error = dt - jnp.einsum("mkp,k->mp", dPhi, beta)
@@ -320,14 +318,12 @@ def _cost_of(r):
     return jnp.where(jnp.isfinite(c), c, jnp.inf)
 
 
-def _jvp_linearize(residual):
-    """``z -> (residual(z), dr/dz)`` by forward mode, one pass per parameter."""
-
-    def linearize(z):
-        basis = jnp.eye(z.shape[0], dtype=z.dtype)
-        return jax.vmap(lambda v: jax.jvp(residual, (z,), (v,)), out_axes=(None, 1))(basis)
-
-    return linearize
+def _forward_mode(f, z, tangent_axes):
+    """``(f(z), df/dz)`` by forward mode, one pass per parameter; the parameter axis of each
+    output's derivative is at ``tangent_axes`` (an int, or a tuple matching f's outputs)."""
+    basis = jnp.eye(z.shape[0], dtype=z.dtype)
+    primal_axes = jax.tree.map(lambda _: None, tangent_axes)
+    return jax.vmap(lambda v: jax.jvp(f, (z,), (v,)), out_axes=(primal_axes, tangent_axes))(basis)
 
 
 def _lm_step(linearize, residual, z, lam, rtol, atol):
@@ -366,7 +362,7 @@ LM_START_DAMPING = 1e-3
 
 def _levenberg_marquardt(residual, z0, max_steps, rtol, atol):
     """:func:`_lm_step` from z0 until done or ``max_steps``: (z, cost, result code, steps)."""
-    linearize = _jvp_linearize(residual)
+    linearize = lambda z: _forward_mode(residual, z, 1)
 
     def body(state):
         z, _, lam, _, steps = state
@@ -413,8 +409,7 @@ def _lm_pool(z0, data, *, cfg, max_steps, rtol, atol):
         at = jnp.where(stops, slot_lane, lanes)  # out of range: dropped
         out = tuple(o.at[at].set(v, mode="drop") for o, v in zip(out, (z, cost, _lm_code(done), steps)))
         refill = jnp.where(stops, waiting + jnp.cumsum(stops) - 1, slot_lane)
-        fresh = stops[:, None]
-        z = jnp.where(fresh, lane_z0[jnp.minimum(refill, lanes - 1)], z)
+        z = jnp.where(stops[:, None], lane_z0[jnp.minimum(refill, lanes - 1)], z)
         lam = jnp.where(stops, LM_START_DAMPING, lam)
         steps = jnp.where(stops, 0, steps)
         return refill, z, lam, steps, waiting + jnp.sum(stops), out
