@@ -326,15 +326,15 @@ def _forward_mode(f, z, tangent_axes):
     return jax.vmap(lambda v: jax.jvp(f, (z,), (v,)), out_axes=(primal_axes, tangent_axes))(basis)
 
 
-def _lm_step(linearize, residual, z, lam, rtol, atol):
+def _lm_step(linearize, residual, z, lam, ftol, xtol, atol):
     """One Levenberg-Marquardt iteration from z with damping lam: (z, cost, lam, done) after it.
 
     ``linearize(z)`` gives the residual and its Jacobian (or an approximation of it).
 
     Marquardt's scaling (damping lam·diag(JᵀJ)), lam divided by 3 on an accepted step and
     multiplied by 4 on a rejected one. Done when an accepted step lowers the cost by less than
-    ``rtol`` relative (or the cost is below ``atol``), or when the damped step has shrunk below
-    ``rtol`` of the parameters without lowering the cost. A parameter running off along a flat
+    ``ftol`` relative (or the cost is below ``atol``), or when the damped step has shrunk below
+    ``xtol`` of the parameters without lowering the cost. A parameter running off along a flat
     valley (a lead time constant going to 0 under its exp transform) then stops instead of
     crawling to the step limit; it is reported by the correlation report.
     """
@@ -349,8 +349,8 @@ def _lm_step(linearize, residual, z, lam, rtol, atol):
     trial_cost = _cost_of(residual(trial))
     accept = trial_cost < cost
     decrease = (cost - trial_cost) / jnp.maximum(cost, 1e-300)
-    tiny_step = jnp.max(jnp.abs(step)) <= rtol * (1.0 + jnp.max(jnp.abs(z)))
-    done = (accept & (decrease < rtol) & (lam <= 1.0)) | (trial_cost < atol) | (~accept & tiny_step)
+    tiny_step = jnp.max(jnp.abs(step)) <= xtol * (1.0 + jnp.max(jnp.abs(z)))
+    done = (accept & (decrease < ftol) & (lam <= 1.0)) | (trial_cost < atol) | (~accept & tiny_step)
     z = jnp.where(accept, trial, z)
     cost = jnp.where(accept, trial_cost, cost)
     lam = jnp.clip(jnp.where(accept, lam / 3.0, lam * 4.0), 1e-12, 1e12)
@@ -366,7 +366,7 @@ def _levenberg_marquardt(residual, z0, max_steps, rtol, atol):
 
     def body(state):
         z, _, lam, _, steps = state
-        return (*_lm_step(linearize, residual, z, lam, rtol, atol), steps + 1)
+        return (*_lm_step(linearize, residual, z, lam, rtol, rtol, atol), steps + 1)
 
     def cond(state):
         return ~state[3] & (state[4] < max_steps) & jnp.isfinite(state[1])
@@ -381,8 +381,20 @@ def _lm_code(done):
     return jnp.where(done, successful, _RESULT_NAMES.index("nonlinear_max_steps_reached")).astype(jnp.int32)
 
 
-def _lm_pool(z0, data, *, cfg, max_steps, rtol, atol):
+STALL_WINDOW = 10
+"""Steps over which :func:`_lm_pool` also measures progress: a lane whose cost fell by less than
+STALL_WINDOW · cost_tol residual variances over that many steps has stalled (a heavily damped
+crawl along a flat valley, where single steps never test as converged) and is done."""
+
+
+def _lm_pool(z0, data, *, cfg, max_steps, cost_tol, rtol, atol):
     """:func:`_lm_step` on every run and start, :func:`lane_chunk` lanes stepping together.
+
+    A lane is done when a step lowers its cost by less than ``cost_tol`` times its residual
+    variance (cost / number of residuals), or :data:`STALL_WINDOW` steps lower it by less than
+    STALL_WINDOW times that: near the minimum the cost exceeds its minimum by (distance in
+    standard errors)² times that variance, so the data cannot tell such steps apart, whatever
+    the record length.
 
     A lane that stops hands its slot to the next waiting lane, so the batch runs for about
     (total steps) / (slots) iterations instead of every group waiting for its slowest lane.
@@ -394,16 +406,21 @@ def _lm_pool(z0, data, *, cfg, max_steps, rtol, atol):
     lanes = runs * starts
     slots = min(lane_chunk(data["weight"].shape[-1]), lanes)
     lane_z0 = jnp.reshape(z0, (lanes, P))
+    lane_ftol = jnp.repeat(cost_tol / (cfg.channels * jnp.sum(data["weight"], axis=-1)), starts)
 
     def step(z, lam, lane):
         run_data = jax.tree.map(lambda v: v[lane // starts], data)
         return _lm_step(lambda x: _linearize(x, run_data, cfg), lambda x: _residual(x, run_data, cfg),
-                        z, lam, rtol, atol)
+                        z, lam, lane_ftol[lane], rtol, atol)
 
     def body(state):
-        slot_lane, z, lam, steps, waiting, out = state
-        z, cost, lam, done = jax.vmap(step)(z, lam, jnp.minimum(slot_lane, lanes - 1))
+        slot_lane, z, lam, steps, reference, waiting, out = state
+        lane = jnp.minimum(slot_lane, lanes - 1)
+        z, cost, lam, done = jax.vmap(step)(z, lam, lane)
         steps = steps + 1
+        window = steps % STALL_WINDOW == 0
+        done = done | (window & (reference - cost < STALL_WINDOW * lane_ftol[lane] * cost))
+        reference = jnp.where(window, cost, reference)
         # a lane whose start cannot be simulated stops at once (infinite cost, not converged)
         stops = (slot_lane < lanes) & (done | (steps >= max_steps) | ~jnp.isfinite(cost))
         at = jnp.where(stops, slot_lane, lanes)  # out of range: dropped
@@ -412,7 +429,8 @@ def _lm_pool(z0, data, *, cfg, max_steps, rtol, atol):
         z = jnp.where(stops[:, None], lane_z0[jnp.minimum(refill, lanes - 1)], z)
         lam = jnp.where(stops, LM_START_DAMPING, lam)
         steps = jnp.where(stops, 0, steps)
-        return refill, z, lam, steps, waiting + jnp.sum(stops), out
+        reference = jnp.where(stops, jnp.inf, reference)
+        return refill, z, lam, steps, reference, waiting + jnp.sum(stops), out
 
     def cond(state):
         return jnp.any(state[0] < lanes)
@@ -420,7 +438,7 @@ def _lm_pool(z0, data, *, cfg, max_steps, rtol, atol):
     out = (jnp.zeros_like(lane_z0), jnp.full(lanes, jnp.inf, lane_z0.dtype), jnp.zeros(lanes, jnp.int32),
            jnp.zeros(lanes, jnp.int32))
     init = (jnp.arange(slots), lane_z0[:slots], jnp.full(slots, LM_START_DAMPING, lane_z0.dtype),
-            jnp.zeros(slots, jnp.int32), jnp.asarray(slots), out)
+            jnp.zeros(slots, jnp.int32), jnp.full(slots, jnp.inf, lane_z0.dtype), jnp.asarray(slots), out)
     out = jax.lax.while_loop(cond, body, init)[-1]
     return tuple(jnp.reshape(v, (runs, starts) + v.shape[1:]) for v in out)
 
@@ -459,23 +477,24 @@ def _map_lanes(one, z0, data):
     return jax.tree.map(lambda v: jnp.reshape(v, (runs, starts) + v.shape[1:]), out)
 
 
-def _solve_lanes(z0, data, *, cfg, solver, max_steps, rtol, atol):
+def _solve_lanes(z0, data, *, cfg, solver, max_steps, cost_tol, rtol, atol):
     """Solver results per run and start: :func:`_lm_pool`, or :func:`_map_lanes` of
     :func:`_solve_one` for the optimistix solvers."""
     if solver == "lm":
-        return _lm_pool(z0, data, cfg=cfg, max_steps=max_steps, rtol=rtol, atol=atol)
+        return _lm_pool(z0, data, cfg=cfg, max_steps=max_steps, cost_tol=cost_tol, rtol=rtol, atol=atol)
     one = functools.partial(_solve_one, cfg=cfg, solver=solver, max_steps=max_steps, rtol=rtol, atol=atol)
     return _map_lanes(one, z0, data)
 
 
-_solve_batch = jax.jit(_solve_lanes, static_argnames=("cfg", "solver", "max_steps", "rtol", "atol"))
+_SOLVER_SETTINGS = ("cfg", "solver", "max_steps", "cost_tol", "rtol", "atol")
+_solve_batch = jax.jit(_solve_lanes, static_argnames=_SOLVER_SETTINGS)
 
 
-@functools.partial(jax.jit, static_argnames=("cfg", "solver", "max_steps", "rtol", "atol", "mesh"))
-def _solve_sharded(z0, data, *, cfg, solver, max_steps, rtol, atol, mesh):
+@functools.partial(jax.jit, static_argnames=_SOLVER_SETTINGS + ("mesh",))
+def _solve_sharded(z0, data, *, mesh, **settings):
     """:func:`_solve_lanes` with the runs axis split over ``mesh``'s ``"runs"`` axis (shard_map)."""
     spec = jax.sharding.PartitionSpec("runs")
-    body = functools.partial(_solve_lanes, cfg=cfg, solver=solver, max_steps=max_steps, rtol=rtol, atol=atol)
+    body = functools.partial(_solve_lanes, **settings)
     return jax.shard_map(body, mesh=mesh, in_specs=(spec, spec), out_specs=spec, check_vma=False)(z0, data)
 
 
@@ -1050,6 +1069,7 @@ def fit_oe(
     delay_range: tuple[float, float] = DEFAULT_DELAY_RANGE,
     burn_in: float | None = None,
     init_entry: int = 8,
+    cost_tol: float = 1e-3,
     rtol: float = 1e-8,
     atol: float = 1e-10,
     loop_pade_order: int = LOOP_PADE_ORDER,
@@ -1111,7 +1131,11 @@ def fit_oe(
         burn_in: seconds at the start of each run left out of the cost (its prediction
             depends on the input before the record); None: ``delay_range[1]`` + 3 samples.
         init_entry: Table 1 entry of the ARX start.
-        rtol, atol: solver tolerances on the unconstrained parameters and the residuals.
+        cost_tol: ``"lm"`` stops when a step lowers the cost by less than ``cost_tol`` times
+            the residual variance (cost / number of residuals); the parameters are then within
+            about sqrt(cost_tol) standard errors of the minimum, for any record length.
+        rtol, atol: solver tolerances on the unconstrained parameters and the residuals
+            (``"lm"``: a rejected step shorter than ``rtol`` relative, a cost below ``atol``).
         loop_pade_order: Padé order of the delay in the closed-loop simulation.
         devices: None (JAX's default device), a number n (the first n of ``jax.devices()``)
             or a sequence of ``jax.Device``: the runs are split over these devices with
@@ -1142,6 +1166,8 @@ def fit_oe(
         raise ValueError("forcing_enters='plant-input' needs closed_loop=True and a plant")
     if solver not in _SOLVERS:
         raise ValueError(f"Unknown solver: {solver!r}. It needs to be one of {list(_SOLVERS)}")
+    if not cost_tol > 0:
+        raise ValueError(f"cost_tol must be > 0; got {cost_tol!r}")
     if int(starts) != starts or starts < 1:
         raise ValueError(f"starts must be a whole number >= 1; got {starts!r}")
     if runs_per_call is not None and (int(runs_per_call) != runs_per_call or runs_per_call < 1):
@@ -1178,7 +1204,8 @@ def fit_oe(
         simulable = np.isfinite(np.asarray(_start_costs(jnp.asarray(z0), jdata, cfg=cfg)))
         z0 = np.where(simulable[..., None], z0, fallback)
         z, cost, code, steps = _solve_in_calls(device_list, z0, jdata, runs_per_call, progress, cfg=cfg, solver=solver,
-                                               max_steps=int(max_steps), rtol=float(rtol), atol=float(atol))
+                                               max_steps=int(max_steps), cost_tol=float(cost_tol), rtol=float(rtol),
+                                               atol=float(atol))
     finite = np.isfinite(cost) & np.all(np.isfinite(z), axis=-1)
     ranked = np.where(finite, cost, np.inf)
     best = np.argmin(ranked, axis=1)
@@ -1194,7 +1221,7 @@ def fit_oe(
                      residual, simulation_error, beta, jac_z,
                      settings=dict(delay=delay, noise_model=noise_model, init=init if isinstance(init, str) else "dict",
                                    starts=int(starts), closed_loop=bool(closed_loop), forcing_enters=forcing_enters,
-                                   solver=solver, max_steps=int(max_steps), burn_in_samples=burn_in_samples,
+                                   solver=solver, max_steps=int(max_steps), cost_tol=float(cost_tol), burn_in_samples=burn_in_samples,
                                    init_entry=init_entry, loop_pade_order=int(loop_pade_order),
                                    devices=None if device_list is None else len(device_list)))
 

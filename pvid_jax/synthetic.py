@@ -83,6 +83,7 @@ DRIFT_AMPLITUDE_RMS = 0.15  # relative rms wander of each sine's amplitude
 DRIFT_PERIODS = (30.0, 150.0)  # s, range of the periods of the slow wander
 CAMPAIGN_WARM_UP = 30.0  # s simulated before each record (the loop settles within ~5 s)
 SEED_REMNANT = {"remnant_rms": 0.30, "gust_rms": 0.25}  # seed_loop(noise="remnant") levels
+LIGHT_NOISE = 0.1  # campaign(noise_scale=LIGHT_NOISE): remnant and gusts a tenth of the default
 
 
 # ---------------------------------------------------------------------------------------------
@@ -455,7 +456,7 @@ def _draw_pilot(rng, means, h):
     return params, delay_samples
 
 
-def campaign(*, seed=0, n_3g=33, n_level=10, remnant=True, gusts=True, drift=True, dt=DT,
+def campaign(*, seed=0, n_3g=33, n_level=10, remnant=True, gusts=True, drift=True, noise_scale=1.0, dt=DT,
              duration=RUN_LENGTH, fine=50, output="vehicle") -> Runs:
     """A flight-like campaign: ``n_3g`` '3g' runs then ``n_level`` 'level' runs.
 
@@ -471,8 +472,13 @@ def campaign(*, seed=0, n_3g=33, n_level=10, remnant=True, gusts=True, drift=Tru
     ``drift`` = False switch each off; every random draw is made regardless, so the other
     parts of each run stay the same. Run i depends only on ``seed`` and its condition index.
 
+    The default remnant is heavy (about half the error's variance; ARX entry 8's crossover
+    error has a median of 11 %). ``noise_scale`` multiplies both rms levels and nothing else:
+    at 0.1 (:data:`LIGHT_NOISE`) ARX entry 8 is at about 2 % median, 4 % p90.
+
     Args:
         seed: integer seed. n_3g, n_level: runs per condition.
+        noise_scale: factor (>= 0) on the remnant and gust rms of :data:`CONDITIONS`.
         dt: sample time (s); duration: run length (s), round(duration/dt) samples;
         fine: fine steps per sample.
         output: "vehicle" (beta) or "pilot" (the stick).
@@ -485,6 +491,8 @@ def campaign(*, seed=0, n_3g=33, n_level=10, remnant=True, gusts=True, drift=Tru
     """
     if output not in _OUTPUTS:
         raise ValueError(f"output must be one of {_OUTPUTS}, got {output!r}")
+    if not noise_scale >= 0:
+        raise ValueError(f"noise_scale must be >= 0, got {noise_scale!r}")
     h, _ = _check_grid(dt, fine, dt / fine)
     n_samples = int(round(duration / dt))
     warm = int(round(CAMPAIGN_WARM_UP / h))
@@ -499,7 +507,8 @@ def campaign(*, seed=0, n_3g=33, n_level=10, remnant=True, gusts=True, drift=Tru
         index = counters[condition]
         counters[condition] += 1
         rng = np.random.default_rng(run_seeds[condition][index])
-        means = CONDITIONS[condition]
+        means = dict(CONDITIONS[condition])
+        means.update({k: noise_scale * means[k] for k in ("remnant_rms", "gust_rms")})
         params, delay_samples = _draw_pilot(rng, means, h)
         reference = _drifting_sines(rng, time, drift=drift)
         error_noise, gust = _remnant_and_gust(

@@ -53,13 +53,33 @@ def test_reported_standard_errors_match_the_scatter(white, corrected):
 def test_campaign_default_beats_arx8():
     # Issue 3 target 3 on 12 runs of the default campaign (remnant and gusts, 8 '3g' + 4
     # 'level'): the default fit's median and 90th-percentile crossover errors are no worse
-    # than ARX entry 8's on the same runs. Full campaign (README): 10.4 % / 18.3 % vs 11.0 % / 30.5 %.
+    # than ARX entry 8's on the same runs, and every run converges. Full campaign (README):
+    # 10.4 % / 18.3 % vs 11.0 % / 30.5 %, 43/43 converged.
     runs = synthetic.campaign().select(list(range(8)) + list(range(33, 37)))
     fit = fit_oe(runs, model="precision-k/s")
+    assert np.all(fit.converged)
     error = np.abs(_crossover_error(fit.crossover()["wc"], runs))
     arx_error = np.abs(_crossover_error(fit_arx(runs, entry=8).crossover()["wc"], runs))
     assert np.median(error) <= np.median(arx_error)
     assert np.percentile(error, 90) <= np.percentile(arx_error, 90)
+
+
+def test_light_campaign_meets_the_aim():
+    # Issue 3 target 3's aim, on the same 12 runs of the campaign with a tenth of the remnant and
+    # gusts (ARX entry 8 there: about 2 % / 4 % on the whole campaign, near the issue's "such
+    # data"): median <= 1 %, p90 <= 3 %, phase-margin median error <= 3 deg, every run
+    # converged. Measured on these runs: 0.69 % / 2.90 %, 0.5 deg; whole campaign (README)
+    # 0.65 % / 2.53 %, 0.49 deg, 43/43.
+    runs = synthetic.campaign(noise_scale=synthetic.LIGHT_NOISE).select(list(range(8)) + list(range(33, 37)))
+    fit = fit_oe(runs, model="precision-k/s")
+    assert np.all(fit.converged)
+    crossover = fit.crossover()
+    error = np.abs(_crossover_error(crossover["wc"], runs))
+    arx_error = np.abs(_crossover_error(fit_arx(runs, entry=8).crossover()["wc"], runs))
+    assert np.median(error) <= 1.0 and np.percentile(error, 90) <= 3.0
+    assert np.median(error) <= np.median(arx_error) and np.percentile(error, 90) <= np.percentile(arx_error, 90)
+    truth_pm = np.array([t["phase_margin_deg"] for t in runs.truth])
+    assert np.median(np.abs(crossover["phase_margin_deg"] - truth_pm)) <= 3.0
 
 
 def test_real_first_order_trials(cphs_dir):

@@ -413,6 +413,19 @@ def test_campaign_switches_keep_the_other_draws():
     assert res_steady < 1e-10 < 1e-2 < res_drift
 
 
+def test_campaign_noise_scale_scales_the_disturbance_response():
+    # The loop is linear: the part of each signal due to remnant and gusts scales with them.
+    kw = dict(n_3g=1, n_level=1, seed=5)
+    quiet = synthetic.campaign(remnant=False, gusts=False, **kw)
+    full = synthetic.campaign(**kw)
+    light = synthetic.campaign(noise_scale=synthetic.LIGHT_NOISE, **kw)
+    for field in ("input", "output"):
+        x0, x1, xs = (getattr(r, field) for r in (quiet, full, light))
+        np.testing.assert_allclose(xs - x0, 0.1 * (x1 - x0), atol=1e-10 * np.max(np.abs(x1)))
+    np.testing.assert_array_equal(synthetic.campaign(noise_scale=0.0, **kw).output, quiet.output)
+    assert light.truth[1]["noise"]["gust_rms"] == pytest.approx(0.1 * full.truth[1]["noise"]["gust_rms"])
+
+
 def test_campaign_grid_options():
     runs = synthetic.campaign(n_3g=1, n_level=0, duration=20.0, dt=0.05, fine=20)
     truth = runs.truth[0]
@@ -424,5 +437,7 @@ def test_campaign_grid_options():
 def test_campaign_rejects_bad_arguments():
     with pytest.raises(ValueError, match="output"):
         synthetic.campaign(n_3g=1, n_level=0, output="stick")
+    with pytest.raises(ValueError, match="noise_scale"):
+        synthetic.campaign(n_3g=1, n_level=0, noise_scale=-1.0)
     with pytest.raises(ValueError, match="dt"):
         synthetic.campaign(n_3g=1, n_level=0, dt=0.0)
