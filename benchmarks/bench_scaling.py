@@ -6,7 +6,10 @@ includes compilation, the second is the steady-state time. Model "precision-k/s"
 hold, ARX start. Each axis is varied from the base point (43 runs, 1026 samples, 8 starts).
 
     python benchmarks/bench_scaling.py [--runs 1,43,430,4300] [--samples 1026,10000,100000]
-                                       [--starts 1,8,32] [--point-timeout S]
+                                       [--starts 1,8,32] [--base-runs 43] [--point-timeout S]
+
+--base-runs sets the runs of the base point from which the samples and starts axes are varied
+(1: the samples axis for one run, minutes instead of hours on a small machine).
 
 A point that exceeds --point-timeout (s) is reported as such, never left out. Ends with one
 JSON line. Long records are fitted with fewer lanes per group (pvid_jax.oe.lane_chunk), so
@@ -69,8 +72,10 @@ def main():
     parser.add_argument("--runs", type=_ints, default=[1, 43, 430, 4300])
     parser.add_argument("--samples", type=_ints, default=[1026, 10000, 100000])
     parser.add_argument("--starts", type=_ints, default=[1, 8, 32])
+    parser.add_argument("--base-runs", type=int, default=BASE["runs"], help="runs of the base point")
     parser.add_argument("--point-timeout", type=float, default=3600.0, help="seconds per point")
     args = parser.parse_args()
+    base = dict(BASE, runs=args.base_runs)
 
     import jax
     import numpy as np
@@ -84,7 +89,7 @@ def main():
     points = []
     for axis in ("runs", "samples", "starts"):
         for value in getattr(args, axis):
-            shape = dict(BASE, **{axis: value})
+            shape = dict(base, **{axis: value})
             if any(p["shape"] == shape for p in points):
                 continue
             result = _point(shape["runs"], shape["samples"], shape["starts"], args.point_timeout)
@@ -97,16 +102,16 @@ def main():
 
     def steady(**shape):
         for p in points:
-            if p["shape"] == dict(BASE, **shape) and p["status"] == "ok":
+            if p["shape"] == dict(base, **shape) and p["status"] == "ok":
                 return p["steady_s"]
         return None
 
     ratios = {}
-    for name, (a, b) in {"runs_430_over_43": ({"runs": 430}, {}),
+    for name, (a, b) in {"runs_430_over_43": ({"runs": 430}, {"runs": 43}),
                          "samples_100000_over_10000": ({"samples": 100000}, {"samples": 10000})}.items():
         top, bottom = steady(**a), steady(**b)
         ratios[name] = None if top is None or bottom is None else top / bottom
-    print(json.dumps({"points": points, "ratios": ratios, "jax": jax.__version__, "cores": os.cpu_count()}))
+    print(json.dumps({"base": base, "points": points, "ratios": ratios, "jax": jax.__version__, "cores": os.cpu_count()}))
 
 
 if __name__ == "__main__":

@@ -241,13 +241,19 @@ def _system(z, data, cfg: _Config):
     return jnp.concatenate(whitened_targets), jnp.concatenate(whitened_bases, axis=0), targets, bases
 
 
-def _least_squares(Phi, ridge):
-    """``b -> beta`` minimising |b - Phi·beta|², with column equilibration and a tiny ridge: an
-    integrator state and a bias are (nearly) collinear, the ridge picks the smallest-norm split."""
+def _gram_solver(Phi, ridge):
+    """``v -> (PhiᵀPhi)⁻¹ v``, with column equilibration and a tiny ridge: an integrator state
+    and a bias are (nearly) collinear, the ridge picks the smallest-norm split."""
     gram = Phi.T @ Phi
     column = jnp.sqrt(jnp.diag(gram)) + 1e-300
     normalised = gram / jnp.outer(column, column) + ridge * jnp.eye(gram.shape[0])
-    return lambda b: cholesky_solve(normalised, (Phi.T @ b) / column) / column
+    return lambda v: cholesky_solve(normalised, v / column) / column
+
+
+def _least_squares(Phi, ridge):
+    """``b -> beta`` minimising |b - Phi·beta|² (see :func:`_gram_solver`)."""
+    gram_solve = _gram_solver(Phi, ridge)
+    return lambda b: gram_solve(Phi.T @ b)
 
 
 def _evaluate(z, data, cfg: _Config):
@@ -267,16 +273,31 @@ def _evaluate(z, data, cfg: _Config):
     return {"residual": t - Phi @ beta, "simulation_error": simulation_error, "beta": beta}
 
 
-def _linearize(z, data, cfg: _Config):
-    """Residual at z and Kaufman's variable-projection Jacobian: the derivative of the whitened
-    prediction error with the initial state and bias held at their fitted values, projected
-    off their columns. The gradient Jᵀr is exact; the forward passes go through the
-    simulation only, not through the projection."""
-    (t, Phi), (dt, dPhi) = _forward_mode(lambda x: _system(x, data, cfg)[:2], z, (1, 2))
-    solve = _least_squares(Phi, cfg.ridge)
-    beta = solve(t)
+def _projected(t, Phi, dt, dPhi, ridge, *, exact):
+    """Residual r, linear parameters beta and the Jacobian of r by variable projection, from the
+    whitened target and columns and their tangents ``[.., P]``.
+
+    Kaufman's Jacobian (``exact=False``) is the derivative with beta held at its fitted value,
+    projected off the columns; the gradient Jᵀr is exact with it. The exact (Golub-Pereyra)
+    Jacobian adds the term for beta's change, -Phi (PhiᵀPhi)⁻¹ dPhiᵀ r.
+    """
+    gram_solve = _gram_solver(Phi, ridge)
+    solve_columns = jax.vmap(gram_solve, in_axes=1, out_axes=1)
+    beta = gram_solve(Phi.T @ t)
+    residual = t - Phi @ beta
     d_error = dt - jnp.einsum("mkp,k->mp", dPhi, beta)
-    return t - Phi @ beta, d_error - Phi @ jax.vmap(solve, in_axes=1, out_axes=1)(d_error)
+    jacobian = d_error - Phi @ solve_columns(Phi.T @ d_error)
+    if exact:
+        jacobian = jacobian - Phi @ solve_columns(jnp.einsum("mkp,m->kp", dPhi, residual))
+    return residual, beta, jacobian
+
+
+def _linearize(z, data, cfg: _Config):
+    """Residual at z and Kaufman's variable-projection Jacobian (:func:`_projected`): the forward
+    passes go through the simulation only, not through the projection."""
+    (t, Phi), (dt, dPhi) = _forward_mode(lambda x: _system(x, data, cfg)[:2], z, (1, 2))
+    residual, _, jacobian = _projected(t, Phi, dt, dPhi, cfg.ridge, exact=False)
+    return residual, jacobian
 
 
 def _residual(z, data, cfg):
@@ -318,12 +339,14 @@ def _cost_of(r):
     return jnp.where(jnp.isfinite(c), c, jnp.inf)
 
 
-def _forward_mode(f, z, tangent_axes):
+def _forward_mode(f, z, tangent_axes, has_aux=False):
     """``(f(z), df/dz)`` by forward mode, one pass per parameter; the parameter axis of each
-    output's derivative is at ``tangent_axes`` (an int, or a tuple matching f's outputs)."""
+    output's derivative is at ``tangent_axes`` (an int, or a tuple matching f's outputs).
+    ``has_aux``: f returns (outputs, aux), and aux is returned third, not differentiated."""
     basis = jnp.eye(z.shape[0], dtype=z.dtype)
     primal_axes = jax.tree.map(lambda _: None, tangent_axes)
-    return jax.vmap(lambda v: jax.jvp(f, (z,), (v,)), out_axes=(primal_axes, tangent_axes))(basis)
+    out_axes = (primal_axes, tangent_axes) + ((None,) if has_aux else ())
+    return jax.vmap(lambda v: jax.jvp(f, (z,), (v,), has_aux=has_aux), out_axes=out_axes)(basis)
 
 
 def _lm_step(linearize, residual, z, lam, ftol, xtol, atol):
@@ -382,12 +405,13 @@ def _lm_code(done):
 
 
 STALL_WINDOW = 10
-"""Steps over which :func:`_lm_pool` also measures progress: a lane whose cost fell by less than
-STALL_WINDOW · cost_tol residual variances over that many steps has stalled (a heavily damped
-crawl along a flat valley, where single steps never test as converged) and is done."""
+STALL_TOL = 10.0
+"""A lane of :func:`_lm_pool` whose cost fell by less than STALL_TOL · cost_tol residual
+variances per step over STALL_WINDOW steps has stalled (a heavily damped crawl along a flat
+valley, where single steps never test as converged) and is done."""
 
 
-def _lm_pool(z0, data, *, cfg, max_steps, cost_tol, rtol, atol):
+def _lm_pool(z0, fallback, data, *, cfg, max_steps, cost_tol, rtol, atol):
     """:func:`_lm_step` on every run and start, :func:`lane_chunk` lanes stepping together.
 
     A lane is done when a step lowers its cost by less than ``cost_tol`` times its residual
@@ -398,14 +422,18 @@ def _lm_pool(z0, data, *, cfg, max_steps, cost_tol, rtol, atol):
 
     A lane that stops hands its slot to the next waiting lane, so the batch runs for about
     (total steps) / (slots) iterations instead of every group waiting for its slowest lane.
-    Each lane's iterations are the same whatever shares the batch with it.
+    Each lane's iterations are the same whatever shares the batch with it. A start the data
+    cannot simulate (infinite cost) is replaced by its fallback and started afresh; if that
+    fails too, the lane stops (infinite cost, not converged).
 
-    z0 ``[runs, starts, P]``, data leaves ``[runs, ...]`` -> z, cost, code, steps per run and start.
+    z0, fallback ``[runs, starts, P]``, data leaves ``[runs, ...]`` -> z, cost, code, steps per
+    run and start.
     """
     runs, starts, P = z0.shape
     lanes = runs * starts
     slots = min(lane_chunk(data["weight"].shape[-1]), lanes)
     lane_z0 = jnp.reshape(z0, (lanes, P))
+    lane_fallback = jnp.reshape(fallback, (lanes, P))
     lane_ftol = jnp.repeat(cost_tol / (cfg.channels * jnp.sum(data["weight"], axis=-1)), starts)
 
     def step(z, lam, lane):
@@ -414,23 +442,27 @@ def _lm_pool(z0, data, *, cfg, max_steps, cost_tol, rtol, atol):
                         z, lam, lane_ftol[lane], rtol, atol)
 
     def body(state):
-        slot_lane, z, lam, steps, reference, waiting, out = state
+        slot_lane, z, lam, steps, reference, retried, waiting, out = state
         lane = jnp.minimum(slot_lane, lanes - 1)
         z, cost, lam, done = jax.vmap(step)(z, lam, lane)
         steps = steps + 1
         window = steps % STALL_WINDOW == 0
-        done = done | (window & (reference - cost < STALL_WINDOW * lane_ftol[lane] * cost))
+        done = done | (window & (reference - cost < STALL_TOL * STALL_WINDOW * lane_ftol[lane] * cost))
         reference = jnp.where(window, cost, reference)
-        # a lane whose start cannot be simulated stops at once (infinite cost, not converged)
-        stops = (slot_lane < lanes) & (done | (steps >= max_steps) | ~jnp.isfinite(cost))
+        unsimulable = ~jnp.isfinite(cost)  # only ever at a start: a step never raises the cost
+        retry = unsimulable & ~retried
+        stops = (slot_lane < lanes) & ~retry & (done | (steps >= max_steps) | unsimulable)
         at = jnp.where(stops, slot_lane, lanes)  # out of range: dropped
         out = tuple(o.at[at].set(v, mode="drop") for o, v in zip(out, (z, cost, _lm_code(done), steps)))
         refill = jnp.where(stops, waiting + jnp.cumsum(stops) - 1, slot_lane)
+        fresh = stops | retry
         z = jnp.where(stops[:, None], lane_z0[jnp.minimum(refill, lanes - 1)], z)
-        lam = jnp.where(stops, LM_START_DAMPING, lam)
-        steps = jnp.where(stops, 0, steps)
-        reference = jnp.where(stops, jnp.inf, reference)
-        return refill, z, lam, steps, reference, waiting + jnp.sum(stops), out
+        z = jnp.where(retry[:, None], lane_fallback[lane], z)
+        lam = jnp.where(fresh, LM_START_DAMPING, lam)
+        steps = jnp.where(fresh, 0, steps)
+        reference = jnp.where(fresh, jnp.inf, reference)
+        retried = jnp.where(stops, False, retried | retry)
+        return refill, z, lam, steps, reference, retried, waiting + jnp.sum(stops), out
 
     def cond(state):
         return jnp.any(state[0] < lanes)
@@ -438,14 +470,16 @@ def _lm_pool(z0, data, *, cfg, max_steps, cost_tol, rtol, atol):
     out = (jnp.zeros_like(lane_z0), jnp.full(lanes, jnp.inf, lane_z0.dtype), jnp.zeros(lanes, jnp.int32),
            jnp.zeros(lanes, jnp.int32))
     init = (jnp.arange(slots), lane_z0[:slots], jnp.full(slots, LM_START_DAMPING, lane_z0.dtype),
-            jnp.zeros(slots, jnp.int32), jnp.full(slots, jnp.inf, lane_z0.dtype), jnp.asarray(slots), out)
+            jnp.zeros(slots, jnp.int32), jnp.full(slots, jnp.inf, lane_z0.dtype), jnp.zeros(slots, bool),
+            jnp.asarray(slots), out)
     out = jax.lax.while_loop(cond, body, init)[-1]
     return tuple(jnp.reshape(v, (runs, starts) + v.shape[1:]) for v in out)
 
 
-def _solve_one(z0, data, cfg, solver, max_steps, rtol, atol):
-    """An optimistix solver on one run and start."""
+def _solve_one(z0, fallback, data, cfg, solver, max_steps, rtol, atol):
+    """An optimistix solver on one run and start (from the fallback if z0 cannot be simulated)."""
     fn = lambda z, args: _residual(z, args, cfg)
+    z0 = jnp.where(jnp.isfinite(_cost_of(fn(z0, data))), z0, fallback)
     sol = optx.least_squares(fn, _make_solver(solver, rtol, atol), z0, args=data, max_steps=max_steps,
                              throw=False, options={"jac": "fwd"})
     z = sol.value
@@ -465,25 +499,27 @@ def lane_chunk(n_samples: int) -> int:
     return max(1, min(LANE_CHUNK, (LANE_CHUNK * 2048) // max(int(n_samples), 1)))
 
 
-def _map_lanes(one, z0, data):
-    """``one(z, run_data)`` over every run and start, in groups of :func:`lane_chunk` lanes.
+def _map_lanes(one, z0, fallback, data):
+    """``one(z, fallback, run_data)`` over every run and start, in groups of :func:`lane_chunk` lanes.
 
-    z0 ``[runs, starts, P]``, data leaves ``[runs, ...]`` -> outputs ``[runs, starts, ...]``.
+    z0, fallback ``[runs, starts, P]``, data leaves ``[runs, ...]`` -> outputs ``[runs, starts, ...]``.
     """
     runs, starts = z0.shape[:2]
-    lanes = (jnp.reshape(z0, (runs * starts, -1)),
+    lanes = (jnp.reshape(z0, (runs * starts, -1)), jnp.reshape(fallback, (runs * starts, -1)),
              jax.tree.map(lambda v: jnp.repeat(v, starts, axis=0), data))
     out = jax.lax.map(lambda lane: one(*lane), lanes, batch_size=lane_chunk(data["weight"].shape[-1]))
     return jax.tree.map(lambda v: jnp.reshape(v, (runs, starts) + v.shape[1:]), out)
 
 
-def _solve_lanes(z0, data, *, cfg, solver, max_steps, cost_tol, rtol, atol):
+def _solve_lanes(starts, data, *, cfg, solver, max_steps, cost_tol, rtol, atol):
     """Solver results per run and start: :func:`_lm_pool`, or :func:`_map_lanes` of
-    :func:`_solve_one` for the optimistix solvers."""
+    :func:`_solve_one` for the optimistix solvers. starts ``[runs, starts, 2, P]``: each start
+    and its fallback."""
+    z0, fallback = starts[:, :, 0], starts[:, :, 1]
     if solver == "lm":
-        return _lm_pool(z0, data, cfg=cfg, max_steps=max_steps, cost_tol=cost_tol, rtol=rtol, atol=atol)
+        return _lm_pool(z0, fallback, data, cfg=cfg, max_steps=max_steps, cost_tol=cost_tol, rtol=rtol, atol=atol)
     one = functools.partial(_solve_one, cfg=cfg, solver=solver, max_steps=max_steps, rtol=rtol, atol=atol)
-    return _map_lanes(one, z0, data)
+    return _map_lanes(one, z0, fallback, data)
 
 
 _SOLVER_SETTINGS = ("cfg", "solver", "max_steps", "cost_tol", "rtol", "atol")
@@ -491,11 +527,11 @@ _solve_batch = jax.jit(_solve_lanes, static_argnames=_SOLVER_SETTINGS)
 
 
 @functools.partial(jax.jit, static_argnames=_SOLVER_SETTINGS + ("mesh",))
-def _solve_sharded(z0, data, *, mesh, **settings):
+def _solve_sharded(starts, data, *, mesh, **settings):
     """:func:`_solve_lanes` with the runs axis split over ``mesh``'s ``"runs"`` axis (shard_map)."""
     spec = jax.sharding.PartitionSpec("runs")
     body = functools.partial(_solve_lanes, **settings)
-    return jax.shard_map(body, mesh=mesh, in_specs=(spec, spec), out_specs=spec, check_vma=False)(z0, data)
+    return jax.shard_map(body, mesh=mesh, in_specs=(spec, spec), out_specs=spec, check_vma=False)(starts, data)
 
 
 def _device_list(devices):
@@ -516,33 +552,33 @@ def _device_list(devices):
     return listed
 
 
-def _solve_in_calls(devices, z0, data, runs_per_call, progress, **settings):
+def _solve_in_calls(devices, starts, data, runs_per_call, progress, **settings):
     """:func:`_solve_on` over consecutive groups of ``runs_per_call`` runs (the last one padded
     by repeating its last run, so every call has the same shapes and one compilation),
     calling ``progress(done, total)`` after each group."""
-    total = z0.shape[0]
+    total = starts.shape[0]
     if runs_per_call is None or runs_per_call >= total:
-        out = _solve_on(devices, z0, data, **settings)
+        out = _solve_on(devices, starts, data, **settings)
         if progress is not None:
             progress(total, total)
         return out
     parts = []
     for first in range(0, total, runs_per_call):
         index = np.minimum(np.arange(first, first + runs_per_call), total - 1)
-        out = _solve_on(devices, z0[index], {k: v[index] for k, v in data.items()}, **settings)
+        out = _solve_on(devices, starts[index], {k: v[index] for k, v in data.items()}, **settings)
         parts.append(tuple(v[: min(runs_per_call, total - first)] for v in out))
         if progress is not None:
             progress(min(first + runs_per_call, total), total)
     return tuple(np.concatenate(column) for column in zip(*parts))
 
 
-def _solve_on(devices, z0, data, **settings):
+def _solve_on(devices, starts, data, **settings):
     """Solve every lane, on the default device or sharded over ``devices`` (runs axis)."""
     if devices is None:
-        return tuple(np.asarray(v) for v in _solve_batch(jnp.asarray(z0), data, **settings))
+        return tuple(np.asarray(v) for v in _solve_batch(jnp.asarray(starts), data, **settings))
     from jax.experimental import multihost_utils
 
-    runs = z0.shape[0]
+    runs = starts.shape[0]
     mesh = jax.sharding.Mesh(np.array(devices), ("runs",))
     pad = (-runs) % len(devices)  # repeat the last run; its copies are dropped below
 
@@ -552,28 +588,28 @@ def _solve_on(devices, z0, data, **settings):
         sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("runs"))
         return jax.make_array_from_callback(x.shape, sharding, lambda index: x[index])
 
-    out = _solve_sharded(global_array(z0), {k: global_array(v) for k, v in data.items()}, mesh=mesh, **settings)
+    out = _solve_sharded(global_array(starts), {k: global_array(v) for k, v in data.items()}, mesh=mesh, **settings)
     if jax.process_count() > 1:
         out = multihost_utils.process_allgather(out, tiled=True)
     return tuple(np.asarray(v)[:runs] for v in out)
 
 
 @functools.partial(jax.jit, static_argnames=("cfg",))
-def _start_costs(z0, data, *, cfg):
-    """Cost at every start ``[runs, starts]`` (inf where the simulation is not finite)."""
-    cost = _map_lanes(lambda z, d: jnp.sum(_residual(z, d, cfg) ** 2), z0, data)
-    return jnp.where(jnp.isfinite(cost), cost, jnp.inf)
-
-
-@functools.partial(jax.jit, static_argnames=("cfg",))
 def _diagnose_batch(z, data, *, cfg):
-    """Residuals, simulation errors, linear parameters and the Jacobian dr/dz at z ``[runs, P]``."""
+    """Residuals, simulation errors, linear parameters and the exact Jacobian dr/dz at z
+    ``[runs, P]`` (:func:`_projected` from the same forward passes as the solver's)."""
 
     def one(lane):
         z1, d1 = lane
-        out = _evaluate(z1, d1, cfg)
-        jacobian = jax.jacfwd(lambda zz: _residual(zz, d1, cfg))(z1)
-        return out["residual"], out["simulation_error"], out["beta"], jacobian
+
+        def system(x):
+            t, Phi, targets, bases = _system(x, d1, cfg)
+            return (t, Phi), (targets, bases)
+
+        (t, Phi), (dt, dPhi), (targets, bases) = _forward_mode(system, z1, (1, 2), has_aux=True)
+        residual, beta, jacobian = _projected(t, Phi, dt, dPhi, cfg.ridge, exact=True)
+        simulation_error = jnp.stack([target - basis @ beta for target, basis in zip(targets, bases)])
+        return residual, simulation_error, beta, jacobian
 
     return jax.lax.map(one, (z, data), batch_size=lane_chunk(data["weight"].shape[-1]))
 
@@ -1069,7 +1105,7 @@ def fit_oe(
     delay_range: tuple[float, float] = DEFAULT_DELAY_RANGE,
     burn_in: float | None = None,
     init_entry: int = 8,
-    cost_tol: float = 1e-3,
+    cost_tol: float = 1e-4,
     rtol: float = 1e-8,
     atol: float = 1e-10,
     loop_pade_order: int = LOOP_PADE_ORDER,
@@ -1201,9 +1237,7 @@ def fit_oe(
         jdata = {k: jnp.asarray(v) for k, v in data.items()}
         # A start the data cannot simulate (the frequency-domain fit can push a mode the input
         # never excites to an absurd value) is replaced by the model's default start.
-        simulable = np.isfinite(np.asarray(_start_costs(jnp.asarray(z0), jdata, cfg=cfg)))
-        z0 = np.where(simulable[..., None], z0, fallback)
-        z, cost, code, steps = _solve_in_calls(device_list, z0, jdata, runs_per_call, progress, cfg=cfg, solver=solver,
+        z, cost, code, steps = _solve_in_calls(device_list, np.stack([z0, fallback], axis=2), jdata, runs_per_call, progress, cfg=cfg, solver=solver,
                                                max_steps=int(max_steps), cost_tol=float(cost_tol), rtol=float(rtol),
                                                atol=float(atol))
     finite = np.isfinite(cost) & np.all(np.isfinite(z), axis=-1)

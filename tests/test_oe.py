@@ -92,3 +92,22 @@ def test_delay_identifiability_flag():
     fit = fit_oe(zero, model="crossover", starts=2)
     np.testing.assert_allclose(fit.tau, 0.0, atol=DT / 10)
     assert not np.any(fit.delay_identifiable)
+
+
+def test_a_start_that_cannot_be_simulated_is_replaced_by_the_default_start(monkeypatch):
+    # If the frequency-domain start fit leaves a start the data cannot simulate (here run 0's
+    # only start, gain e^800 = inf), the solver restarts that lane from the model's default
+    # start instead of giving up: the run still converges to the truth.
+    from pvid_jax import oe
+
+    fitted = oe._freq_fit_batch
+
+    def absurd_first_start(*args, **kwargs):
+        return fitted(*args, **kwargs).at[0, 0, 0].set(800.0)
+
+    monkeypatch.setattr(oe, "_freq_fit_batch", absurd_first_start)
+    runs = _crossover_runs(2.0, 0.2083, seeds=[1, 2])
+    fit = fit_oe(runs, model="crossover", starts=1)
+    assert np.all(fit.converged)
+    np.testing.assert_allclose(fit.params["wc"], 2.0, rtol=1e-4)
+    np.testing.assert_allclose(fit.tau, 0.2083, atol=1e-4)
