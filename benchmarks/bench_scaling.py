@@ -8,6 +8,7 @@ hold, ARX start. Each axis is varied from the base point (43 runs, 1026 samples,
     python benchmarks/bench_scaling.py [--runs 1,43,430,4300] [--samples 1026,10000,100000]
                                        [--starts 1,8,32] [--base-runs 43] [--point-timeout S]
 
+--once fits each point once (its time then includes compilation), for the largest points.
 --base-runs sets the runs of the base point from which the samples and starts axes are varied
 (1: the samples axis for one run, minutes instead of hours on a small machine).
 
@@ -33,26 +34,28 @@ CHILD = textwrap.dedent(
     import json, resource, sys, time
     import numpy as np
     from pvid_jax import fit_oe, synthetic
-    runs, samples, starts = (int(v) for v in sys.argv[1:4])
+    runs, samples, starts, once = (int(v) for v in sys.argv[1:5])
     n_3g = max(1, round(runs * 33 / 43))
     fine = 50 if samples <= 2000 else 10
     def data(seed):
         return synthetic.campaign(seed=seed, n_3g=n_3g, n_level=runs - n_3g, duration=samples * synthetic.DT, fine=fine)
-    first, second = data(1), data(0)
-    t0 = time.perf_counter(); fit_oe(first, model="precision-k/s", starts=starts, noise_model=None); first_s = time.perf_counter() - t0
+    second = data(0)
+    if not once:
+        first = data(1)
+        t0 = time.perf_counter(); fit_oe(first, model="precision-k/s", starts=starts, noise_model=None); first_s = time.perf_counter() - t0
     t0 = time.perf_counter(); fit = fit_oe(second, model="precision-k/s", starts=starts, noise_model=None); steady_s = time.perf_counter() - t0
     truth = np.array([t["wc"] for t in second.truth])
     err = 100 * np.abs(fit.crossover()["wc"] / truth - 1)
-    print(json.dumps({"steady_s": steady_s, "compile_s": max(first_s - steady_s, 0.0),
+    print(json.dumps({"steady_s": steady_s, "compile_s": None if once else max(first_s - steady_s, 0.0),
                       "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
                       "converged": int(fit.converged.sum()), "wc_err_median": float(np.nanmedian(err))}))
     """
 )
 
 
-def _point(runs, samples, starts, timeout):
+def _point(runs, samples, starts, timeout, once):
     try:
-        done = subprocess.run([sys.executable, "-c", CHILD, str(runs), str(samples), str(starts)],
+        done = subprocess.run([sys.executable, "-c", CHILD, str(runs), str(samples), str(starts), str(int(once))],
                               capture_output=True, text=True, timeout=timeout)
     except subprocess.TimeoutExpired:
         return {"status": f"timeout > {timeout:.0f} s"}
@@ -72,6 +75,8 @@ def main():
     parser.add_argument("--runs", type=_ints, default=[1, 43, 430, 4300])
     parser.add_argument("--samples", type=_ints, default=[1026, 10000, 100000])
     parser.add_argument("--starts", type=_ints, default=[1, 8, 32])
+    parser.add_argument("--once", action="store_true",
+                        help="fit each point once: its time then includes compilation (for the largest points)")
     parser.add_argument("--base-runs", type=int, default=BASE["runs"], help="runs of the base point")
     parser.add_argument("--point-timeout", type=float, default=3600.0, help="seconds per point")
     args = parser.parse_args()
@@ -92,10 +97,11 @@ def main():
             shape = dict(base, **{axis: value})
             if any(p["shape"] == shape for p in points):
                 continue
-            result = _point(shape["runs"], shape["samples"], shape["starts"], args.point_timeout)
+            result = _point(shape["runs"], shape["samples"], shape["starts"], args.point_timeout, args.once)
             points.append({"axis": axis, "shape": shape, **result})
             steady = f"{result['steady_s']:9.2f}" if result["status"] == "ok" else "        -"
-            extra = (f"{result['compile_s']:8.1f} {result['peak_rss_mb']:9.0f} {result['converged']:5d}"
+            compile_s = "       -" if result.get("compile_s") is None else f"{result['compile_s']:8.1f}"
+            extra = (f"{compile_s} {result['peak_rss_mb']:9.0f} {result['converged']:5d}"
                      if result["status"] == "ok" else f"  {result['status']}")
             print(f"{axis:8s} runs={shape['runs']:5d} samples={shape['samples']:6d} starts={shape['starts']:3d} "
                   f"steady_s={steady} compile_s/peak_MB/converged={extra}", flush=True)
