@@ -416,9 +416,9 @@ def _lm_pool(z0, fallback, data, *, cfg, max_steps, cost_tol, rtol, atol):
 
     A lane is done when a step lowers its cost by less than ``cost_tol`` times its residual
     variance (cost / number of residuals), or :data:`STALL_WINDOW` steps lower it by less than
-    STALL_WINDOW times that: near the minimum the cost exceeds its minimum by (distance in
-    standard errors)² times that variance, so the data cannot tell such steps apart, whatever
-    the record length.
+    STALL_TOL · STALL_WINDOW times that: near the minimum the cost exceeds its minimum by
+    (distance in standard errors)² times that variance, so the data cannot tell such steps
+    apart, whatever the record length.
 
     A lane that stops hands its slot to the next waiting lane, so the batch runs for about
     (total steps) / (slots) iterations instead of every group waiting for its slowest lane.
@@ -1167,9 +1167,10 @@ def fit_oe(
         burn_in: seconds at the start of each run left out of the cost (its prediction
             depends on the input before the record); None: ``delay_range[1]`` + 3 samples.
         init_entry: Table 1 entry of the ARX start.
-        cost_tol: ``"lm"`` stops when a step lowers the cost by less than ``cost_tol`` times
-            the residual variance (cost / number of residuals); the parameters are then within
-            about sqrt(cost_tol) standard errors of the minimum, for any record length.
+        cost_tol: ``"lm"`` stops a start when a step lowers the cost by less than ``cost_tol``
+            times the residual variance (cost / number of residuals), or 10 steps by less than
+            100 times that (a stalled crawl along a flat valley); near a minimum the parameters
+            are then within about sqrt(cost_tol) standard errors of it, for any record length.
         rtol, atol: solver tolerances on the unconstrained parameters and the residuals
             (``"lm"``: a rejected step shorter than ``rtol`` relative, a cost below ``atol``).
         loop_pade_order: Padé order of the delay in the closed-loop simulation.
