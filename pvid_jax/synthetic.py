@@ -296,8 +296,9 @@ def _check_grid(dt, fine, delay):
 
 
 def _record(fine_signal, start, fine, n_samples):
-    """Plain decimation: every ``fine``-th fine sample from index ``start``."""
-    return fine_signal[start : start + fine * (n_samples - 1) + 1 : fine]
+    """Plain decimation: every ``fine``-th fine sample from index ``start`` (a copy: a strided
+    view would keep the whole fine-grid signal alive)."""
+    return fine_signal[start : start + fine * (n_samples - 1) + 1 : fine].copy()
 
 
 _NOISE_KINDS = ("none", "white", "remnant")

@@ -441,3 +441,12 @@ def test_campaign_rejects_bad_arguments():
         synthetic.campaign(n_3g=1, n_level=0, noise_scale=-1.0)
     with pytest.raises(ValueError, match="dt"):
         synthetic.campaign(n_3g=1, n_level=0, dt=0.0)
+
+
+def test_recorded_samples_do_not_keep_the_fine_grid_alive():
+    # A strided view would hold each run's whole fine-grid signal (50x the record) until the
+    # campaign is stacked: 7 GB for 4300 runs. The record must own its samples.
+    fine_signal = np.arange(1000.0)
+    recorded = synthetic._record(fine_signal, 10, 50, 5)
+    np.testing.assert_array_equal(recorded, [10.0, 60.0, 110.0, 160.0, 210.0])
+    assert recorded.base is None
