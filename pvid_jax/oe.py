@@ -256,23 +256,6 @@ def _least_squares(Phi, ridge):
     return lambda b: gram_solve(Phi.T @ b)
 
 
-def _evaluate(z, data, cfg: _Config):
-    """Prediction errors of one run for unconstrained parameters z (variable projection).
-
-    data: dict with ``u`` (input) ``[N]``, ``y`` measured outputs ``[channels, N]``,
-    ``f`` (forcing) ``[N]``, ``weight`` ``[N]`` (0 on padded / burn-in samples), ``scale``
-    ``[channels]`` (rms of each measured output).
-
-    Returns dict: residual ``[channels·N]`` (whitened, weighted, scaled, initial state and
-    bias projected out), simulation error ``[channels, N]`` (data units, unwhitened),
-    beta (x0 then one bias per channel).
-    """
-    t, Phi, targets, bases = _system(z, data, cfg)
-    beta = _least_squares(Phi, cfg.ridge)(t)
-    simulation_error = jnp.stack([target - basis @ beta for target, basis in zip(targets, bases)])
-    return {"residual": t - Phi @ beta, "simulation_error": simulation_error, "beta": beta}
-
-
 def _projected(t, Phi, dt, dPhi, ridge, *, exact):
     """Residual r, linear parameters beta and the Jacobian of r by variable projection, from the
     whitened target and columns and their tangents ``[.., P]``.
@@ -301,7 +284,15 @@ def _linearize(z, data, cfg: _Config):
 
 
 def _residual(z, data, cfg):
-    return _evaluate(z, data, cfg)["residual"]
+    """Prediction errors of one run for unconstrained parameters z (variable projection):
+    ``[channels·N]``, whitened, weighted, scaled, initial state and bias projected out.
+
+    data: dict with ``u`` (input) ``[N]``, ``y`` measured outputs ``[channels, N]``,
+    ``f`` (forcing) ``[N]``, ``weight`` ``[N]`` (0 on padded / burn-in samples), ``scale``
+    ``[channels]`` (rms of each measured output).
+    """
+    t, Phi = _system(z, data, cfg)[:2]
+    return t - Phi @ _least_squares(Phi, cfg.ridge)(t)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1238,9 +1229,9 @@ def fit_oe(
         jdata = {k: jnp.asarray(v) for k, v in data.items()}
         # A start the data cannot simulate (the frequency-domain fit can push a mode the input
         # never excites to an absurd value) is replaced by the model's default start.
-        z, cost, code, steps = _solve_in_calls(device_list, np.stack([z0, fallback], axis=2), jdata, runs_per_call, progress, cfg=cfg, solver=solver,
-                                               max_steps=int(max_steps), cost_tol=float(cost_tol), rtol=float(rtol),
-                                               atol=float(atol))
+        z, cost, code, steps = _solve_in_calls(
+            device_list, np.stack([z0, fallback], axis=2), jdata, runs_per_call, progress, cfg=cfg, solver=solver,
+            max_steps=int(max_steps), cost_tol=float(cost_tol), rtol=float(rtol), atol=float(atol))
     finite = np.isfinite(cost) & np.all(np.isfinite(z), axis=-1)
     ranked = np.where(finite, cost, np.inf)
     best = np.argmin(ranked, axis=1)
@@ -1256,7 +1247,8 @@ def fit_oe(
                      residual, simulation_error, beta, jac_z,
                      settings=dict(delay=delay, noise_model=noise_model, init=init if isinstance(init, str) else "dict",
                                    starts=int(starts), closed_loop=bool(closed_loop), forcing_enters=forcing_enters,
-                                   solver=solver, max_steps=int(max_steps), cost_tol=float(cost_tol), burn_in_samples=burn_in_samples,
+                                   solver=solver, max_steps=int(max_steps), cost_tol=float(cost_tol),
+                                   burn_in_samples=burn_in_samples,
                                    init_entry=init_entry, loop_pade_order=int(loop_pade_order),
                                    devices=None if device_list is None else len(device_list)))
 
