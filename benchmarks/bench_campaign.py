@@ -115,7 +115,9 @@ def main():
     start = time.perf_counter()
     fit = oe.fit_oe(runs, model="precision-k/s", noise_model=noise_model)
     pvid_s = time.perf_counter() - start
-    compile_s = max(first_s - pvid_s, 0.0)
+    start = time.perf_counter()
+    oe.fit_oe(again, model="precision-k/s", noise_model=noise_model)  # the first call's data, compiled
+    compile_s = max(first_s - (time.perf_counter() - start), 0.0)
     pvid_err = 100 * np.abs(fit.crossover()["wc"] / truth_wc - 1)
     print(f"pvid_jax: {pvid_s:.2f} s steady state, ~{compile_s:.1f} s compilation, "
           f"{int(fit.converged.sum())}/{runs.n_runs} converged, median LM steps {np.median(fit.n_steps):.0f}; "
