@@ -340,10 +340,18 @@ def _forward_mode(f, z, tangent_axes, has_aux=False):
     return jax.vmap(lambda v: jax.jvp(f, (z,), (v,), has_aux=has_aux), out_axes=out_axes)(basis)
 
 
-def _lm_step(linearize, residual, z, lam, ftol, xtol, atol):
-    """One Levenberg-Marquardt iteration from z with damping lam: (z, cost, lam, done) after it.
+def _normal_equations(linearize, z):
+    """(cost, JᵀJ, Jᵀr) at z from ``linearize(z)`` = (residual, Jacobian)."""
+    r, J = linearize(z)
+    return _cost_of(r), J.T @ J, J.T @ r
 
-    ``linearize(z)`` gives the residual and its Jacobian (or an approximation of it).
+
+def _lm_step(normal, trial_normal, z, lam, ftol, xtol, atol):
+    """One Levenberg-Marquardt iteration from z with damping lam.
+
+    ``normal`` = (cost, JᵀJ, Jᵀr) at z; ``trial_normal(trial)`` gives them at the trial point,
+    so that an accepted step carries its Jacobian into the next iteration: one linearisation
+    per iteration. Returns (z, normal, lam, done) after it.
 
     Marquardt's scaling (damping lam·diag(JᵀJ)), lam divided by 3 on an accepted step and
     multiplied by 4 on a rejected one. Done when an accepted step lowers the cost by less than
@@ -352,23 +360,20 @@ def _lm_step(linearize, residual, z, lam, ftol, xtol, atol):
     valley (a lead time constant going to 0 under its exp transform) then stops instead of
     crawling to the step limit; it is reported by the correlation report.
     """
+    cost, H, g = normal
     eye = jnp.eye(z.shape[0], dtype=z.dtype)
-    r, J = linearize(z)
-    cost = _cost_of(r)
-    H = J.T @ J
-    g = J.T @ r
     scale = jnp.diag(H) + 1e-12 * jnp.max(jnp.diag(H)) + 1e-300
     step = -cholesky_solve(H + lam * jnp.diag(scale) + 1e-14 * jnp.max(scale) * eye, g)
     trial = z + step
-    trial_cost = _cost_of(residual(trial))
+    trial_cost, trial_H, trial_g = trial_normal(trial)
     accept = trial_cost < cost
     decrease = (cost - trial_cost) / jnp.maximum(cost, 1e-300)
     tiny_step = jnp.max(jnp.abs(step)) <= xtol * (1.0 + jnp.max(jnp.abs(z)))
     done = (accept & (decrease < ftol) & (lam <= 1.0)) | (trial_cost < atol) | (~accept & tiny_step)
     z = jnp.where(accept, trial, z)
-    cost = jnp.where(accept, trial_cost, cost)
+    normal = jax.tree.map(lambda new, old: jnp.where(accept, new, old), (trial_cost, trial_H, trial_g), normal)
     lam = jnp.clip(jnp.where(accept, lam / 3.0, lam * 4.0), 1e-12, 1e12)
-    return z, cost, lam, done
+    return z, normal, lam, done
 
 
 LM_START_DAMPING = 1e-3
@@ -376,18 +381,18 @@ LM_START_DAMPING = 1e-3
 
 def _levenberg_marquardt(residual, z0, max_steps, rtol, atol):
     """:func:`_lm_step` from z0 until done or ``max_steps``: (z, cost, result code, steps)."""
-    linearize = lambda z: _forward_mode(residual, z, 1)
+    normal = lambda z: _normal_equations(lambda x: _forward_mode(residual, x, 1), z)
 
     def body(state):
-        z, _, lam, _, steps = state
-        return (*_lm_step(linearize, residual, z, lam, rtol, rtol, atol), steps + 1)
+        z, values, lam, _, steps = state
+        return (*_lm_step(values, normal, z, lam, rtol, rtol, atol), steps + 1)
 
     def cond(state):
-        return ~state[3] & (state[4] < max_steps) & jnp.isfinite(state[1])
+        return ~state[3] & (state[4] < max_steps) & jnp.isfinite(state[1][0])
 
-    init = (z0, _cost_of(residual(z0)), jnp.asarray(LM_START_DAMPING, z0.dtype), jnp.asarray(False), jnp.asarray(0))
-    z, cost, _, done, steps = jax.lax.while_loop(cond, body, init)
-    return z, cost, _lm_code(done), steps
+    init = (z0, normal(z0), jnp.asarray(LM_START_DAMPING, z0.dtype), jnp.asarray(False), jnp.asarray(0))
+    z, values, _, done, steps = jax.lax.while_loop(cond, body, init)
+    return z, values[0], _lm_code(done), steps
 
 
 def _lm_code(done):
@@ -413,9 +418,11 @@ def _lm_pool(z0, fallback, data, *, cfg, max_steps, cost_tol, rtol, atol):
 
     A lane that stops hands its slot to the next waiting lane, so the batch runs for about
     (total steps) / (slots) iterations instead of every group waiting for its slowest lane.
-    Each lane's iterations are the same whatever shares the batch with it. A start the data
-    cannot simulate (infinite cost) is replaced by its fallback and started afresh; if that
-    fails too, the lane stops (infinite cost, not converged).
+    Every iteration linearises each slot once: at its trial point, or at the start of a lane
+    that has just taken the slot. Each lane's iterations are the same whatever shares the
+    batch with it. A start the data cannot simulate (infinite cost) is replaced by its
+    fallback and started afresh; if that fails too, the lane stops (infinite cost, not
+    converged).
 
     z0, fallback ``[runs, starts, P]``, data leaves ``[runs, ...]`` -> z, cost, code, steps per
     run and start.
@@ -427,19 +434,24 @@ def _lm_pool(z0, fallback, data, *, cfg, max_steps, cost_tol, rtol, atol):
     lane_fallback = jnp.reshape(fallback, (lanes, P))
     lane_ftol = jnp.repeat(cost_tol / (cfg.channels * jnp.sum(data["weight"], axis=-1)), starts)
 
-    def step(z, lam, lane):
+    def step(z, normal, lam, fresh, lane):
         run_data = jax.tree.map(lambda v: v[lane // starts], data)
-        return _lm_step(lambda x: _linearize(x, run_data, cfg), lambda x: _residual(x, run_data, cfg),
-                        z, lam, lane_ftol[lane], rtol, atol)
+        at = lambda x: _normal_equations(lambda y: _linearize(y, run_data, cfg), x)
+        # a fresh slot evaluates its start instead (taken as accepted from an infinite cost)
+        normal = (jnp.where(fresh, jnp.inf, normal[0]),) + normal[1:]
+        moved = _lm_step(normal, lambda trial: at(jnp.where(fresh, z, trial)), z, lam, lane_ftol[lane], rtol, atol)
+        start = (z, moved[1], lam, jnp.asarray(False))
+        return jax.tree.map(lambda a, b: jnp.where(fresh, a, b), start, moved)
 
     def body(state):
-        slot_lane, z, lam, steps, reference, retried, waiting, out = state
+        slot_lane, z, normal, lam, fresh, steps, reference, retried, waiting, out = state
         lane = jnp.minimum(slot_lane, lanes - 1)
-        z, cost, lam, done = jax.vmap(step)(z, lam, lane)
-        steps = steps + 1
-        window = steps % STALL_WINDOW == 0
+        z, normal, lam, done = jax.vmap(step)(z, normal, lam, fresh, lane)
+        cost = normal[0]
+        steps = jnp.where(fresh, steps, steps + 1)
+        window = ~fresh & (steps % STALL_WINDOW == 0)
         done = done | (window & (reference - cost < STALL_TOL * STALL_WINDOW * lane_ftol[lane] * cost))
-        reference = jnp.where(window, cost, reference)
+        reference = jnp.where(fresh, jnp.inf, jnp.where(window, cost, reference))
         unsimulable = ~jnp.isfinite(cost)  # only ever at a start: a step never raises the cost
         retry = unsimulable & ~retried
         stops = (slot_lane < lanes) & ~retry & (done | (steps >= max_steps) | unsimulable)
@@ -451,18 +463,19 @@ def _lm_pool(z0, fallback, data, *, cfg, max_steps, cost_tol, rtol, atol):
         z = jnp.where(retry[:, None], lane_fallback[lane], z)
         lam = jnp.where(fresh, LM_START_DAMPING, lam)
         steps = jnp.where(fresh, 0, steps)
-        reference = jnp.where(fresh, jnp.inf, reference)
         retried = jnp.where(stops, False, retried | retry)
-        return refill, z, lam, steps, reference, retried, waiting + jnp.sum(stops), out
+        return refill, z, normal, lam, fresh, steps, reference, retried, waiting + jnp.sum(stops), out
 
     def cond(state):
         return jnp.any(state[0] < lanes)
 
     out = (jnp.zeros_like(lane_z0), jnp.full(lanes, jnp.inf, lane_z0.dtype), jnp.zeros(lanes, jnp.int32),
            jnp.zeros(lanes, jnp.int32))
-    init = (jnp.arange(slots), lane_z0[:slots], jnp.full(slots, LM_START_DAMPING, lane_z0.dtype),
-            jnp.zeros(slots, jnp.int32), jnp.full(slots, jnp.inf, lane_z0.dtype), jnp.zeros(slots, bool),
-            jnp.asarray(slots), out)
+    normal = (jnp.full(slots, jnp.inf, lane_z0.dtype), jnp.zeros((slots, P, P), lane_z0.dtype),
+              jnp.zeros((slots, P), lane_z0.dtype))
+    init = (jnp.arange(slots), lane_z0[:slots], normal, jnp.full(slots, LM_START_DAMPING, lane_z0.dtype),
+            jnp.ones(slots, bool), jnp.zeros(slots, jnp.int32), jnp.full(slots, jnp.inf, lane_z0.dtype),
+            jnp.zeros(slots, bool), jnp.asarray(slots), out)
     out = jax.lax.while_loop(cond, body, init)[-1]
     return tuple(jnp.reshape(v, (runs, starts) + v.shape[1:]) for v in out)
 
@@ -490,6 +503,18 @@ def lane_chunk(n_samples: int) -> int:
     return max(1, min(LANE_CHUNK, (LANE_CHUNK * 2048) // max(int(n_samples), 1)))
 
 
+def _chunked_map(f, xs, batch_size: int):
+    """``lax.map(f, xs, batch_size=...)`` with the lanes padded (last lane repeated) to a whole
+    number of groups: lax.map compiles a second copy of f for a remainder group."""
+    n = jax.tree.leaves(xs)[0].shape[0]
+    if n <= batch_size:
+        return jax.vmap(f)(xs)
+    pad = -n % batch_size
+    padded = jax.tree.map(lambda v: jnp.concatenate([v, jnp.repeat(v[-1:], pad, axis=0)]), xs) if pad else xs
+    out = jax.lax.map(f, padded, batch_size=batch_size)
+    return jax.tree.map(lambda v: v[:n], out)
+
+
 def _map_lanes(one, z0, fallback, data):
     """``one(z, fallback, run_data)`` over every run and start, in groups of :func:`lane_chunk` lanes.
 
@@ -498,7 +523,7 @@ def _map_lanes(one, z0, fallback, data):
     runs, starts = z0.shape[:2]
     lanes = (jnp.reshape(z0, (runs * starts, -1)), jnp.reshape(fallback, (runs * starts, -1)),
              jax.tree.map(lambda v: jnp.repeat(v, starts, axis=0), data))
-    out = jax.lax.map(lambda lane: one(*lane), lanes, batch_size=lane_chunk(data["weight"].shape[-1]))
+    out = _chunked_map(lambda lane: one(*lane), lanes, lane_chunk(data["weight"].shape[-1]))
     return jax.tree.map(lambda v: jnp.reshape(v, (runs, starts) + v.shape[1:]), out)
 
 
@@ -602,7 +627,7 @@ def _diagnose_batch(z, data, *, cfg):
         simulation_error = jnp.stack([target - basis @ beta for target, basis in zip(targets, bases)])
         return residual, simulation_error, beta, jacobian
 
-    return jax.lax.map(one, (z, data), batch_size=lane_chunk(data["weight"].shape[-1]))
+    return _chunked_map(one, (z, data), lane_chunk(data["weight"].shape[-1]))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -715,7 +740,7 @@ def _freq_fit_batch(z0, grid, log_target, weights, *, model, tau_index, max_step
     runs, starts = z0.shape[:2]
     lanes = (jnp.reshape(z0, (runs * starts, -1)), jnp.repeat(log_target, starts, axis=0),
              jnp.repeat(weights, starts, axis=0))
-    out = jax.lax.map(lambda lane: one(*lane), lanes, batch_size=LANE_CHUNK)
+    out = _chunked_map(lambda lane: one(*lane), lanes, LANE_CHUNK)
     return jnp.reshape(out, (runs, starts, -1))
 
 
@@ -761,8 +786,8 @@ def _initial_estimates(runs: Runs, cfg: _Config, *, init, starts, delay_range, i
     if init == "arx":
         target_phase = np.unwrap(np.angle(response), axis=-1)
         with float64():
-            default_phase = np.asarray(jax.vmap(lambda z: model.phase(model.to_physical(z), jnp.asarray(grid)))(
-                jnp.asarray(starts_z[:, 0, : model.n_params])))
+            default_phase = np.asarray(_start_phase(jnp.asarray(starts_z[:, 0, : model.n_params]), jnp.asarray(grid),
+                                                    model=model))
         # put the ARX phase on the branch of the start model at the lowest frequencies
         turns = np.round((default_phase[:, :3].mean(1) + delays[0] * grid[:3].mean() - target_phase[:, :3].mean(1))
                          / (2 * np.pi))
@@ -807,6 +832,58 @@ def _arx_noise_start(arx, noise) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------
 # results
 # ---------------------------------------------------------------------------------------------
+
+
+def _rows_to_params(model: Model, theta):
+    return {n: theta[j] for j, n in enumerate(model.param_names)}
+
+
+def _plant_at(plant, s):
+    """Yc(s) under JAX (1 without a plant)."""
+    num, den = plant if plant is not None else ((1.0,), (1.0,))
+    return jnp.polyval(jnp.asarray(num, float), s) / jnp.polyval(jnp.asarray(den, float), s)
+
+
+# Compiled per model (and plant): evaluated op by op, each call compiled ~50 small programs.
+@functools.partial(jax.jit, static_argnames=("model",))
+def _responses(values, omega, *, model):
+    """H(jω)·e^{-jωτ} ``[runs, F]`` and its continuous phase (rad) for parameter rows ``[runs, P]``."""
+    one = lambda theta: (model.frequency_response(_rows_to_params(model, theta), omega),
+                         model.phase(_rows_to_params(model, theta), omega))
+    return jax.vmap(one)(values)
+
+
+@functools.partial(jax.jit, static_argnames=("model",))
+def _start_phase(z, omega, *, model):
+    """Continuous phase (rad) ``[runs, F]`` of the model at unconstrained parameter rows z."""
+    return jax.vmap(lambda zi: model.phase(model.to_physical(zi), omega))(z)
+
+
+@functools.partial(jax.jit, static_argnames=("model", "plant"))
+def _refine_crossover(values, log_w, *, model, plant):
+    """Newton steps on log|L(jω)| = 0 in log ω from log_w ``[runs]``: (wc, H(j wc)·e^{-j wc τ})."""
+
+    def gain_at(theta, lw):
+        w = jnp.exp(lw)
+        return jnp.log(jnp.abs(model.frequency_response(_rows_to_params(model, theta), w) * _plant_at(plant, 1j * w)))
+
+    refine = jax.vmap(jax.value_and_grad(gain_at, argnums=1))
+    for _ in range(6):
+        g, dg = refine(values, log_w)
+        log_w = log_w - jnp.where(jnp.abs(dg) > 0, g / dg, 0.0)
+    wc = jnp.exp(log_w)
+    return wc, jax.vmap(lambda t, w: model.frequency_response(_rows_to_params(model, t), w))(values, wc)
+
+
+@functools.partial(jax.jit, static_argnames=("model", "plant"))
+def _loop_jacobians(values, wc, *, model, plant):
+    """d(log|L|, arg L)/dθ ``[runs, 2, P]`` and d/dω ``[runs, 2]`` at wc."""
+
+    def log_l(theta, w):
+        value = model.frequency_response(_rows_to_params(model, theta), w) * _plant_at(plant, 1j * w)
+        return jnp.stack([jnp.log(jnp.abs(value)), jnp.angle(value)])
+
+    return (jax.vmap(jax.jacfwd(log_l, argnums=0))(values, wc), jax.vmap(jax.jacfwd(log_l, argnums=1))(values, wc))
 
 
 def _physical_derivative(model: Model, z):
@@ -868,9 +945,10 @@ class FittedModel:
     def frequency_response(self, omega, *, open_loop: bool = True):
         """Complex response (absolute/rad) at omega (rad/s): H·e^{-jωτ}·Yc (open_loop) or H·e^{-jωτ}."""
         omega = np.asarray(omega, float)
+        values = np.array([[self.params[n] for n in self.model.param_names]])
         with float64():
-            h = np.asarray(self.model.frequency_response({k: jnp.asarray(v) for k, v in self.params.items()},
-                                                         jnp.asarray(omega)))
+            h = np.asarray(_responses(jnp.asarray(values), jnp.asarray(omega.ravel()), model=self.model)[0])
+        h = h.reshape(omega.shape)
         return h * _plant_response(self.plant, omega) if open_loop else h
 
     def crossover(self) -> dict:
@@ -889,12 +967,9 @@ def _crossover_values(model: Model, params: dict, plant, *, grid=None):
     names = model.param_names
     values = np.stack([np.asarray(params[n], float) for n in names], axis=-1)  # [runs, P]
     with float64():
-        def log_loop(theta, omega):
-            p = {n: theta[j] for j, n in enumerate(names)}
-            h = model.frequency_response(p, omega)
-            return jnp.log(jnp.abs(h)), model.phase(p, omega)
-
-        magnitude, phase = (np.asarray(v) for v in jax.vmap(log_loop, in_axes=(0, None))(jnp.asarray(values), jnp.asarray(grid)))
+        response, phase = (np.asarray(v) for v in _responses(jnp.asarray(values), jnp.asarray(grid), model=model))
+    with np.errstate(divide="ignore"):
+        magnitude = np.log(np.abs(response))
     magnitude = magnitude + np.log(np.abs(_plant_response(plant, grid)))[None]
     found, k, fraction = first_crossing(magnitude)
     rows = np.arange(values.shape[0])
@@ -902,23 +977,8 @@ def _crossover_values(model: Model, params: dict, plant, *, grid=None):
         log_w = np.log(grid[k]) + fraction * (np.log(grid[k + 1]) - np.log(grid[k]))
     log_w = np.where(found, log_w, 0.0)
     with float64():
-        def gain_at(theta, lw):
-            p = {n: theta[j] for j, n in enumerate(names)}
-            w = jnp.exp(lw)
-            h = model.frequency_response(p, w)
-            num, den = (plant if plant is not None else ((1.0,), (1.0,)))
-            yc = jnp.polyval(jnp.asarray(num, float), 1j * w) / jnp.polyval(jnp.asarray(den, float), 1j * w)
-            return jnp.log(jnp.abs(h * yc))
-
-        refine = jax.vmap(jax.value_and_grad(gain_at, argnums=1))
-        lw = jnp.asarray(log_w)
-        theta = jnp.asarray(values)
-        for _ in range(6):
-            g, dg = refine(theta, lw)
-            lw = lw - jnp.where(jnp.abs(dg) > 0, g / dg, 0.0)
-        wc = np.exp(np.asarray(lw))
-        response_at = np.asarray(jax.vmap(lambda t, w: model.frequency_response(
-            {n: t[j] for j, n in enumerate(names)}, w))(theta, jnp.asarray(wc)))
+        wc, response_at = (np.asarray(v) for v in _refine_crossover(jnp.asarray(values), jnp.asarray(log_w),
+                                                                    model=model, plant=plant))
     # continuous phase at wc: the grid's continuous phase at the bracket plus the (small)
     # principal-value step from there to wc
     response_at = response_at * _plant_response(plant, wc)
@@ -935,18 +995,8 @@ def _crossover_gradients(model: Model, params: dict, plant, wc):
     """d(wc, PM deg, tau_e)/dθ ``[runs, 3, P]`` by the implicit function theorem at |L(j wc)| = 1."""
     names = model.param_names
     values = np.stack([np.asarray(params[n], float) for n in names], axis=-1)
-    num, den = (plant if plant is not None else ((1.0,), (1.0,)))
-
-    def log_l(theta, w):
-        p = {n: theta[j] for j, n in enumerate(names)}
-        s = 1j * w
-        yc = jnp.polyval(jnp.asarray(num, float), s) / jnp.polyval(jnp.asarray(den, float), s)
-        value = model.frequency_response(p, w) * yc
-        return jnp.stack([jnp.log(jnp.abs(value)), jnp.angle(value)])
-
     with float64():
-        jac_theta = jax.vmap(jax.jacfwd(log_l, argnums=0))(jnp.asarray(values), jnp.asarray(wc))  # [runs, 2, P]
-        jac_w = jax.vmap(jax.jacfwd(log_l, argnums=1))(jnp.asarray(values), jnp.asarray(wc))  # [runs, 2]
+        jac_theta, jac_w = _loop_jacobians(jnp.asarray(values), jnp.asarray(wc), model=model, plant=plant)
     jac_theta, jac_w = np.asarray(jac_theta), np.asarray(jac_w)
     dwc = -jac_theta[:, 0, :] / jac_w[:, 0:1]
     dphase = jac_theta[:, 1, :] + jac_w[:, 1:2] * dwc
@@ -1024,11 +1074,9 @@ class OEFit:
         fitted model H(jω)·e^{-jωτ} alone.
         """
         omega = np.atleast_1d(np.asarray(omega, float))
-        names = self.model.param_names
-        values = np.stack([self.params[n] for n in names], axis=-1)
+        values = np.stack([self.params[n] for n in self.model.param_names], axis=-1)
         with float64():
-            h = np.asarray(jax.vmap(lambda t: self.model.frequency_response(
-                {n: t[j] for j, n in enumerate(names)}, jnp.asarray(omega)))(jnp.asarray(values)))
+            h = np.asarray(_responses(jnp.asarray(values), jnp.asarray(omega), model=self.model)[0])
         return h * _plant_response(self.plant, omega)[None] if open_loop else h
 
     def crossover(self, *, corrected: bool = True) -> dict:
