@@ -492,6 +492,12 @@ def _solve_one(z0, fallback, data, cfg, solver, max_steps, rtol, atol):
     return z, cost, _result_code(sol.result), sol.stats["num_steps"]
 
 
+_RUN_ONCE = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
+"""XLA options for programs that run once per fit (start fit, diagnosis, crossover): compiled
+with little optimisation, they compile in about 2/3 of the time (clean campaign: 4.5 -> 2.9 s)
+and run in well under a second either way. The solver's loop is compiled fully (it runs ~2x
+slower unoptimised)."""
+
 LANE_CHUNK = 32
 """Runs x starts solved together, vmapped (records of up to 2048 samples): the slots of
 :func:`_lm_pool`, or groups run one after another (lax.map) for the optimistix solvers and
@@ -610,7 +616,7 @@ def _solve_on(devices, starts, data, **settings):
     return tuple(np.asarray(v)[:runs] for v in out)
 
 
-@functools.partial(jax.jit, static_argnames=("cfg",))
+@functools.partial(jax.jit, static_argnames=("cfg",), compiler_options=_RUN_ONCE)
 def _diagnose_batch(z, data, *, cfg):
     """Residuals, simulation errors, linear parameters and the exact Jacobian dr/dz at z
     ``[runs, P]`` (:func:`_projected` from the same forward passes as the solver's)."""
@@ -721,7 +727,7 @@ def _freq_residual(z_free, args, model, tau_index):
                             START_PRIOR * (z_free - free_start)])
 
 
-@functools.partial(jax.jit, static_argnames=("model", "tau_index", "max_steps"))
+@functools.partial(jax.jit, static_argnames=("model", "tau_index", "max_steps"), compiler_options=_RUN_ONCE)
 def _freq_fit_batch(z0, grid, log_target, weights, *, model, tau_index, max_steps):
     """Frequency-domain fit of the model (delay fixed) to a target response, per run and start."""
 
@@ -845,7 +851,7 @@ def _plant_at(plant, s):
 
 
 # Compiled per model (and plant): evaluated op by op, each call compiled ~50 small programs.
-@functools.partial(jax.jit, static_argnames=("model",))
+@functools.partial(jax.jit, static_argnames=("model",), compiler_options=_RUN_ONCE)
 def _responses(values, omega, *, model):
     """H(jω)·e^{-jωτ} ``[runs, F]`` and its continuous phase (rad) for parameter rows ``[runs, P]``."""
     one = lambda theta: (model.frequency_response(_rows_to_params(model, theta), omega),
@@ -853,13 +859,13 @@ def _responses(values, omega, *, model):
     return jax.vmap(one)(values)
 
 
-@functools.partial(jax.jit, static_argnames=("model",))
+@functools.partial(jax.jit, static_argnames=("model",), compiler_options=_RUN_ONCE)
 def _start_phase(z, omega, *, model):
     """Continuous phase (rad) ``[runs, F]`` of the model at unconstrained parameter rows z."""
     return jax.vmap(lambda zi: model.phase(model.to_physical(zi), omega))(z)
 
 
-@functools.partial(jax.jit, static_argnames=("model", "plant"))
+@functools.partial(jax.jit, static_argnames=("model", "plant"), compiler_options=_RUN_ONCE)
 def _refine_crossover(values, log_w, *, model, plant):
     """Newton steps on log|L(jω)| = 0 in log ω from log_w ``[runs]``: (wc, H(j wc)·e^{-j wc τ})."""
 
@@ -875,7 +881,7 @@ def _refine_crossover(values, log_w, *, model, plant):
     return wc, jax.vmap(lambda t, w: model.frequency_response(_rows_to_params(model, t), w))(values, wc)
 
 
-@functools.partial(jax.jit, static_argnames=("model", "plant"))
+@functools.partial(jax.jit, static_argnames=("model", "plant"), compiler_options=_RUN_ONCE)
 def _loop_jacobians(values, wc, *, model, plant):
     """d(log|L|, arg L)/dθ ``[runs, 2, P]`` and d/dω ``[runs, 2]`` at wc."""
 
