@@ -111,3 +111,19 @@ def test_a_start_that_cannot_be_simulated_is_replaced_by_the_default_start(monke
     assert np.all(fit.converged)
     np.testing.assert_allclose(fit.params["wc"], 2.0, rtol=1e-4)
     np.testing.assert_allclose(fit.tau, 0.2083, atol=1e-4)
+
+
+@pytest.mark.parametrize("n", [3, 8, 10])
+def test_grouped_map_equals_one_vmap(n):
+    # Invariant: padding to whole groups (no remainder group) changes nothing but the compile.
+    import jax
+    import jax.numpy as jnp
+
+    from pvid_jax.oe import _chunked_map
+
+    xs = (jnp.arange(n * 3.0).reshape(n, 3), jnp.arange(n) - 2.0)
+    f = lambda x: (jnp.sum(x[0] ** 2) * x[1], x[0][::-1])
+    grouped = _chunked_map(f, xs, 4)
+    for got, want in zip(grouped, jax.vmap(f)(xs)):
+        assert got.shape == want.shape
+        np.testing.assert_array_equal(got, want)
