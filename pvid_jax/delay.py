@@ -378,10 +378,30 @@ def free_response(disc: DelayedDiscrete, n_samples: int):
 
     y = forced_response(disc, u) + free_response(disc, N) @ x0, so an initial state (and an
     output bias, a column of ones) can be solved for linearly (variable projection).
-    ``n_samples`` is static. Built by doubling (rows k + 2^m = rows k · Φ^{2^m}): about
-    log2(N) matrix products, no sequential loop.
+    ``n_samples`` is static. The first :data:`BLOCK` rows by doubling (rows k + 2^m = rows
+    k · Φ^{2^m}), then every block at once from them and the powers Φ^{b·BLOCK}: no
+    sequential loop, and under forward mode about half the cost of doubling over all N rows
+    (which concatenates ~log2(N) ever larger pieces).
     """
-    return _by_doubling(disc.C[None, :], disc.Phi, int(n_samples))
+    n_samples = int(n_samples)
+    length = min(BLOCK, n_samples)
+    blocks = -(-n_samples // length)
+    head = _by_doubling(disc.C[None, :], disc.Phi, length)  # C Φ^j, j < length
+    stride = _matrix_power(disc.Phi, length)
+    starts = _by_doubling(jnp.eye(disc.Phi.shape[0], dtype=disc.Phi.dtype)[None], stride, blocks)  # Φ^{b·length}
+    return jnp.einsum("jn,bnm->bjm", head, starts).reshape(blocks * length, -1)[:n_samples]
+
+
+def _matrix_power(Phi, k: int):
+    """Φ^k for a static k >= 1 by repeated squaring."""
+    result, power = None, Phi
+    while k:
+        if k & 1:
+            result = power if result is None else result @ power
+        k >>= 1
+        if k:
+            power = power @ power
+    return result
 
 
 def _by_doubling(first, Phi, count: int):
