@@ -3,7 +3,7 @@
 ``pvid reproduce --out DIR`` runs the seed's whole analysis on the embedded simulated data
 (the seed's simulated loop of Figs. 7-10 and a 43-run flight-like campaign) and writes
 Bode figures like Figs. 7-14, a Table 3-style table and an HTML report into DIR.
-``--oe`` adds the continuous-delay output-error fit (slow: minutes).
+``--oe`` adds the continuous-delay output-error fit (about 30 s more on two cores).
 
 ``pvid fit DATA --input EXPR --output EXPR ...`` fits a model to every run of a folder of
 recordings and prints a summary; ``--json FILE`` writes the numbers, ``--report DIR`` a
@@ -702,7 +702,7 @@ def reproduce(out: Path, *, seed: int = 0, with_oe: bool = False, progress: Prog
     oe_summary = None
     oe = _oe_module() if with_oe else None
     if not with_oe:
-        progress("stage 4/6: output-error fit skipped (pvid reproduce --oe runs it; it takes minutes)")
+        progress("stage 4/6: output-error fit skipped (pvid reproduce --oe runs it; about 30 s on two cores)")
     elif oe is not None:
         progress("stage 4/6: continuous-delay output-error fit (the seed's conclusion 4), every run")
         try:
@@ -1044,7 +1044,7 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--out", required=True, help="folder for the figures, index.html and results.json")
     rep.add_argument("--seed", type=int, default=0, help="seed of the simulated data (default 0)")
     rep.add_argument("--oe", action="store_true",
-                     help="also fit the continuous-delay output-error model to every run (slow: minutes)")
+                     help="also fit the continuous-delay output-error model to every run (about 30 s more on two cores)")
     rep.add_argument("--quiet", action="store_true", help="no progress lines")
     rep.set_defaults(handler=reproduce_command)
 
