@@ -381,7 +381,7 @@ LM_START_DAMPING = 1e-3
 
 def _levenberg_marquardt(residual, z0, max_steps, rtol, atol):
     """:func:`_lm_step` from z0 until done or ``max_steps``: (z, cost, result code, steps)."""
-    normal = lambda z: _normal_equations(lambda x: _forward_mode(residual, x, 1), z)
+    normal = functools.partial(_normal_equations, lambda x: _forward_mode(residual, x, 1))
 
     def body(state):
         z, values, lam, _, steps = state
@@ -436,7 +436,7 @@ def _lm_pool(z0, fallback, data, *, cfg, max_steps, cost_tol, rtol, atol):
 
     def step(z, normal, lam, fresh, lane):
         run_data = jax.tree.map(lambda v: v[lane // starts], data)
-        at = lambda x: _normal_equations(lambda y: _linearize(y, run_data, cfg), x)
+        at = functools.partial(_normal_equations, lambda x: _linearize(x, run_data, cfg))
         # a fresh slot evaluates its start instead (taken as accepted from an infinite cost)
         normal = (jnp.where(fresh, jnp.inf, normal[0]),) + normal[1:]
         moved = _lm_step(normal, lambda trial: at(jnp.where(fresh, z, trial)), z, lam, lane_ftol[lane], rtol, atol)
@@ -674,7 +674,6 @@ def _plant_phase(plant, omega):
 
 def _band_weights(runs: Runs, grid):
     """Per run, the input's share of power in log bins around each grid frequency, sqrt, floored."""
-    n = runs.n_samples
     weights = np.zeros((runs.n_runs, grid.size))
     ratio = np.sqrt(grid[1] / grid[0])
     edges_low, edges_high = grid / ratio, grid * ratio
@@ -844,13 +843,18 @@ def _rows_to_params(model: Model, theta):
     return {n: theta[j] for j, n in enumerate(model.param_names)}
 
 
+def _params_to_rows(model: Model, params: dict) -> np.ndarray:
+    """Physical values ``{name: [runs] or scalar}`` -> rows ``[runs, P]`` (or ``[P]``) in model order."""
+    return np.stack([np.asarray(params[n], float) for n in model.param_names], axis=-1)
+
+
 def _plant_at(plant, s):
     """Yc(s) under JAX (1 without a plant)."""
     num, den = plant if plant is not None else ((1.0,), (1.0,))
     return jnp.polyval(jnp.asarray(num, float), s) / jnp.polyval(jnp.asarray(den, float), s)
 
 
-# Compiled per model (and plant): evaluated op by op, each call compiled ~50 small programs.
+# Jitted per model (and plant): run eagerly, op by op, a first call compiled ~50 small programs.
 @functools.partial(jax.jit, static_argnames=("model",), compiler_options=_RUN_ONCE)
 def _responses(values, omega, *, model):
     """H(jω)·e^{-jωτ} ``[runs, F]`` and its continuous phase (rad) for parameter rows ``[runs, P]``."""
@@ -951,7 +955,7 @@ class FittedModel:
     def frequency_response(self, omega, *, open_loop: bool = True):
         """Complex response (absolute/rad) at omega (rad/s): H·e^{-jωτ}·Yc (open_loop) or H·e^{-jωτ}."""
         omega = np.asarray(omega, float)
-        values = np.array([[self.params[n] for n in self.model.param_names]])
+        values = _params_to_rows(self.model, self.params)[None]
         with float64():
             h = np.asarray(_responses(jnp.asarray(values), jnp.asarray(omega.ravel()), model=self.model)[0])
         h = h.reshape(omega.shape)
@@ -970,8 +974,7 @@ def _crossover_values(model: Model, params: dict, plant, *, grid=None):
     log ω; the phase is continuous (sums of factor angles), so PM needs no unwrapping.
     """
     grid = np.geomspace(1e-3, 1e3, 3000) if grid is None else grid
-    names = model.param_names
-    values = np.stack([np.asarray(params[n], float) for n in names], axis=-1)  # [runs, P]
+    values = _params_to_rows(model, params)  # [runs, P]
     with float64():
         response, phase = (np.asarray(v) for v in _responses(jnp.asarray(values), jnp.asarray(grid), model=model))
     with np.errstate(divide="ignore"):
@@ -999,8 +1002,7 @@ def _crossover_values(model: Model, params: dict, plant, *, grid=None):
 
 def _crossover_gradients(model: Model, params: dict, plant, wc):
     """d(wc, PM deg, tau_e)/dθ ``[runs, 3, P]`` by the implicit function theorem at |L(j wc)| = 1."""
-    names = model.param_names
-    values = np.stack([np.asarray(params[n], float) for n in names], axis=-1)
+    values = _params_to_rows(model, params)
     with float64():
         jac_theta, jac_w = _loop_jacobians(jnp.asarray(values), jnp.asarray(wc), model=model, plant=plant)
     jac_theta, jac_w = np.asarray(jac_theta), np.asarray(jac_w)
@@ -1080,7 +1082,7 @@ class OEFit:
         fitted model H(jω)·e^{-jωτ} alone.
         """
         omega = np.atleast_1d(np.asarray(omega, float))
-        values = np.stack([self.params[n] for n in self.model.param_names], axis=-1)
+        values = _params_to_rows(self.model, self.params)
         with float64():
             h = np.asarray(_responses(jnp.asarray(values), jnp.asarray(omega), model=self.model)[0])
         return h * _plant_response(self.plant, omega)[None] if open_loop else h
