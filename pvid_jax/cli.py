@@ -749,7 +749,7 @@ def reproduce(out: Path, *, seed: int = 0, with_oe: bool = False, progress: Prog
             a, b = comp["conditions"]
             say(f"{_summary_label(s)}: mean wc {statistics[s.model][a]['wc_mean']:.3f} ({a}) vs "
                 f"{statistics[s.model][b]['wc_mean']:.3f} ({b}) rad/s, Wilcoxon rank-sum p = {comp['p']:.2g}")
-    say(f"seed (flight data, entry 8): 1.71 (3g) vs 1.18 (level) rad/s, p = 0.0075")
+    say("seed (flight data, entry 8): 1.71 (3g) vs 1.18 (level) rad/s, p = 0.0075")
     say()
 
     points = fourier_points(runs, max_frequency=10.0)

@@ -30,9 +30,6 @@ samples of continuous signals. Everything is seeded: same arguments, same data.
 
 from __future__ import annotations
 
-import csv
-from pathlib import Path
-
 import numpy as np
 from scipy import fft, interpolate, optimize, signal
 
