@@ -46,7 +46,6 @@ frequency responses are complex (absolute magnitude, phase in rad).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import jax
