@@ -1020,10 +1020,11 @@ class OEFit:
         params: name -> ``[runs]`` physical values (s, rad/s, gains).
         tau: ``[runs]`` delay (s) (0 for a model without a delay).
         converged: ``[runs]`` bool: the solver reported success and the cost is finite.
-        result: ``[runs]`` solver result names (``"successful"``, ``"max_steps_reached"``, ...).
+        result: ``[runs]`` solver result names (``"successful"``, ``"nonlinear_max_steps_reached"``, ...).
         n_steps: ``[runs]`` solver steps of the kept start.
         cost: ``[runs]`` Σ r² of the (whitened, rms-scaled) residuals at the optimum.
-        start_costs: ``[runs, starts]`` final cost of every start; start_delays ``[starts]`` (s).
+        start_costs: ``[runs, starts]`` final cost of every start; start_converged ``[runs,
+            starts]`` whether each start converged; start_delays ``[starts]`` (s).
         residual_variance: ``[runs]`` variance of the one-step prediction errors in output units².
         vaf: ``[runs]`` variance accounted for, 1 - var(y - ŷ)/var(y), ŷ the simulated output.
         r2: ``[runs]`` 1 - Σ(y - ŷ)²/Σy² (the seed's Eq. 14 form) of the simulated output.
@@ -1047,6 +1048,7 @@ class OEFit:
     n_steps: np.ndarray
     cost: np.ndarray
     start_costs: np.ndarray
+    start_converged: np.ndarray
     start_delays: np.ndarray
     residual_variance: np.ndarray
     vaf: np.ndarray
@@ -1295,11 +1297,13 @@ def fit_oe(
     z_best = z[rows, best]
     cost_best = cost[rows, best]
     code_best = code[rows, best]
-    converged = (code_best == _RESULT_NAMES.index("successful")) & finite[rows, best]
+    start_converged = finite & (code == _RESULT_NAMES.index("successful"))
+    converged = start_converged[rows, best]
     with float64():
         residual, simulation_error, beta, jac_z = (np.asarray(v) for v in _diagnose_batch(
             jnp.asarray(np.where(np.isfinite(z_best), z_best, 0.0)), jdata, cfg=cfg))
-    return _assemble(runs, cfg, data, z_best, cost_best, code_best, steps[rows, best], cost, delays, converged,
+    return _assemble(runs, cfg, data, z_best, cost_best, code_best, steps[rows, best], cost, start_converged,
+                     delays, converged,
                      residual, simulation_error, beta, jac_z,
                      settings=dict(delay=delay, noise_model=noise_model, init=init if isinstance(init, str) else "dict",
                                    starts=int(starts), closed_loop=bool(closed_loop), forcing_enters=forcing_enters,
@@ -1309,7 +1313,7 @@ def fit_oe(
                                    devices=None if device_list is None else len(device_list)))
 
 
-def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs, delays, converged,
+def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs, start_converged, delays, converged,
               residual, simulation_error, beta, jac_z, *, settings):
     model = cfg.model
     n_runs = runs.n_runs
@@ -1359,7 +1363,8 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
     return OEFit(
         model=model, plant=cfg.plant, params=physical, tau=tau, converged=converged,
         result=tuple(_RESULT_NAMES[c] for c in code_best), n_steps=np.asarray(steps), cost=cost_best,
-        start_costs=start_costs, start_delays=np.asarray(delays), residual_variance=variance, vaf=vaf, r2=r2,
+        start_costs=start_costs, start_converged=start_converged, start_delays=np.asarray(delays),
+        residual_variance=variance, vaf=vaf, r2=r2,
         stderr={n: sd[:, j] for j, n in enumerate(model.param_names)},
         stderr_cramer_rao={n: sd_cr[:, j] for j, n in enumerate(model.param_names)},
         covariance=cov, covariance_cramer_rao=cov_cr, correlation=corr, delay_identifiable=identifiable,

@@ -113,6 +113,18 @@ def test_a_start_that_cannot_be_simulated_is_replaced_by_the_default_start(monke
     np.testing.assert_allclose(fit.tau, 0.2083, atol=1e-4)
 
 
+def test_starts_cut_off_at_max_steps_are_flagged():
+    # With 10 steps the lowest-cost start of each run is still moving (measured: 15 of 16
+    # starts cut off): it is kept, and flagged; with 200 steps every start converges.
+    runs = _crossover_runs(2.0, 0.2083, seeds=[1, 2])
+    short = fit_oe(runs, model="crossover", starts=8, max_steps=10)
+    best = np.argmin(short.start_costs, axis=1)
+    np.testing.assert_array_equal(short.converged, short.start_converged[np.arange(2), best])
+    assert not short.converged.any() and np.all(short.n_steps == 10)
+    assert set(short.result) == {"nonlinear_max_steps_reached"}
+    assert fit_oe(runs, model="crossover", starts=8).start_converged.all()
+
+
 @pytest.mark.parametrize("n", [3, 8, 10])
 def test_grouped_map_equals_one_vmap(n):
     # Invariant: padding to whole groups (no remainder group) changes nothing but the compile.
