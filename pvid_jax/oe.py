@@ -641,12 +641,17 @@ def _diagnose_batch(z, data, *, cfg):
 # ---------------------------------------------------------------------------------------------
 
 
-def _plant_response(plant, omega):
+def _plant_at(plant, s, xp=np):
+    """Yc(s) (1 without a plant) with the array module ``xp``: NumPy, or jax.numpy inside a trace."""
     if plant is None:
-        return np.ones_like(np.asarray(omega, float), dtype=complex)
+        return xp.ones_like(s)
     num, den = plant
-    s = 1j * np.asarray(omega, float)
-    return np.polyval(num, s) / np.polyval(den, s)
+    return xp.polyval(xp.asarray(num, float), s) / xp.polyval(xp.asarray(den, float), s)
+
+
+def _plant_response(plant, omega):
+    """Yc(jω) (NumPy, complex)."""
+    return _plant_at(plant, 1j * np.asarray(omega, float))
 
 
 def _plant_phase(plant, omega):
@@ -848,12 +853,6 @@ def _params_to_rows(model: Model, params: dict) -> np.ndarray:
     return np.stack([np.asarray(params[n], float) for n in model.param_names], axis=-1)
 
 
-def _plant_at(plant, s):
-    """Yc(s) under JAX (1 without a plant)."""
-    num, den = plant if plant is not None else ((1.0,), (1.0,))
-    return jnp.polyval(jnp.asarray(num, float), s) / jnp.polyval(jnp.asarray(den, float), s)
-
-
 # Jitted per model (and plant): run eagerly, op by op, a first call compiled ~50 small programs.
 @functools.partial(jax.jit, static_argnames=("model",), compiler_options=_RUN_ONCE)
 def _responses(values, omega, *, model):
@@ -875,7 +874,8 @@ def _refine_crossover(values, log_w, *, model, plant):
 
     def gain_at(theta, lw):
         w = jnp.exp(lw)
-        return jnp.log(jnp.abs(model.frequency_response(_rows_to_params(model, theta), w) * _plant_at(plant, 1j * w)))
+        value = model.frequency_response(_rows_to_params(model, theta), w) * _plant_at(plant, 1j * w, jnp)
+        return jnp.log(jnp.abs(value))
 
     refine = jax.vmap(jax.value_and_grad(gain_at, argnums=1))
     for _ in range(6):
@@ -890,7 +890,7 @@ def _loop_jacobians(values, wc, *, model, plant):
     """d(log|L|, arg L)/dθ ``[runs, 2, P]`` and d/dω ``[runs, 2]`` at wc."""
 
     def log_l(theta, w):
-        value = model.frequency_response(_rows_to_params(model, theta), w) * _plant_at(plant, 1j * w)
+        value = model.frequency_response(_rows_to_params(model, theta), w) * _plant_at(plant, 1j * w, jnp)
         return jnp.stack([jnp.log(jnp.abs(value)), jnp.angle(value)])
 
     return (jax.vmap(jax.jacfwd(log_l, argnums=0))(values, wc), jax.vmap(jax.jacfwd(log_l, argnums=1))(values, wc))
