@@ -124,7 +124,7 @@ def main():
           f"crossover error median {np.median(pvid_err):.2f} %, p90 {np.percentile(pvid_err, 90):.2f} %")
 
     # The peer gets the same 8 starts as pvid_jax (its ARX start at each start delay).
-    cfg_model = get_model("precision-k/s")
+    cfg_model = get_model("precision-k/s").sampled_at(runs.dt)
     cfg = oe._Config(model=cfg_model, hold="cubic", pade_order=0, noise=("none", 0, 0), closed_loop=False,
                      forcing_enters="error", plant=None, loop_pade_order=oe.LOOP_PADE_ORDER, dt=runs.dt, ridge=1e-9)
     z0, _, _ = oe._initial_estimates(runs, cfg, init="arx", starts=8, delay_range=oe.DEFAULT_DELAY_RANGE, init_entry=8)

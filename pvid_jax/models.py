@@ -30,6 +30,13 @@ Parameters are reached through smooth transforms of an unconstrained vector ``z`
   is reachable without the exp-transform's vanishing gradient;
 - ``"real"``: p = z, for the coefficients of a user model's numerator (any sign).
 
+A model fitted to samples at interval dt (:meth:`Model.sampled_at`, as ``fit_oe`` does) keeps
+each second-order section's poles in the primary strip |Im s| < pi/dt: samples cannot tell
+a mode from its aliases s + 2 pi j k/dt, and an undamped mode above the Nyquist frequency
+would otherwise be free to fit a slow disturbance through its aliased free response. The
+section is then reached through sigma = zeta·wn = exp(z_zeta) and
+wn² = (sigma² + (pi/dt)²)·logistic(z_wn): any damping, any wn, damped frequency below pi/dt.
+
 Names (:func:`get_model`):
 
 - ``"crossover"``: wc/s · e^{-tau s};
@@ -46,7 +53,7 @@ frequency responses are complex (absolute magnitude, phase in rad).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import jax
 import jax.numpy as jnp
@@ -90,6 +97,25 @@ def _inverse(kind: str, p):
         # softplus^{-1}(x) = log(expm1(x)) = x + log(1 - e^{-x}), stable for large and small x
         return x + np.log(-np.expm1(-x))
     return p
+
+
+def _strip_forward(z_wn, z_zeta, nyquist):
+    """(wn, zeta) with sigma = zeta·wn = exp(z_zeta), wn² = (sigma² + nyquist²)·logistic(z_wn)."""
+    log_wn = 0.5 * (jnp.logaddexp(2.0 * z_zeta, 2.0 * np.log(nyquist)) + jax.nn.log_sigmoid(z_wn))
+    return jnp.exp(log_wn), jnp.exp(z_zeta - log_wn)
+
+
+def _strip_inverse(wn, zeta, nyquist, names):
+    wn, zeta = np.asarray(wn, dtype=np.float64), np.asarray(zeta, dtype=np.float64)
+    if np.any(~(wn > 0)) or np.any(~(zeta > 0)):
+        raise ValueError(f"{names[0]} and {names[1]} must be > 0; got {wn}, {zeta}")
+    log_sigma = np.log(zeta * wn)
+    log_ratio = 2.0 * np.log(wn) - np.logaddexp(2.0 * log_sigma, 2.0 * np.log(nyquist))
+    if np.any(log_ratio >= 0):
+        damped = wn * np.sqrt(np.clip(1.0 - zeta**2, 0.0, None))
+        raise ValueError(f"{names[0]} = {wn}, {names[1]} = {zeta}: the damped frequency {damped} rad/s is not "
+                         f"below the Nyquist frequency {nyquist} rad/s, where samples cannot place the mode")
+    return log_ratio - np.log(-np.expm1(log_ratio)), log_sigma  # logit of the ratio, log sigma
 
 
 # Section kinds of the all-pole chain: number of states and realisation.
@@ -159,6 +185,9 @@ class Model:
         n_zeros, n_poles: orders of the rational part (the integrator not counted in n_poles).
         integrator: whether H(s) contains a free 1/s.
         delay: whether e^{-tau s} is part of the model (a parameter ``tau``, s).
+        nyquist: None, or pi/dt (rad/s) of the sampling the model is fitted at
+            (:meth:`sampled_at`): its second-order sections then keep their damped
+            frequency below it (the module's notes).
     """
 
     name: str
@@ -170,6 +199,13 @@ class Model:
     n_poles: int = 0
     integrator: bool = False
     delay: bool = True
+    nyquist: float | None = None
+
+    def sampled_at(self, dt: float) -> "Model":
+        """This structure fitted to samples at interval dt (s): :attr:`nyquist` = pi/dt."""
+        if not dt > 0:
+            raise ValueError(f"the sample interval dt must be > 0 s; got {dt!r}")
+        return replace(self, nyquist=float(np.pi / dt))
 
     # -- parameters -------------------------------------------------------------------
     @property
@@ -202,17 +238,37 @@ class Model:
     def n_integrators(self) -> int:
         return int(self.integrator)
 
+    @property
+    def second_order_pairs(self) -> tuple[tuple[str, str], ...]:
+        """(natural frequency, damping) parameter names of each second-order section."""
+        if self.kind in ("crossover-nm", "precision"):
+            return (("wn", "zeta"),)
+        if self.kind == "table1":
+            return (("omega", "zeta"),) if self.entry in (4, 5, 8) else ()
+        if self.kind == "rational":
+            return tuple((f"wn{i}", f"zeta{i}") for i in range(1, self.n_poles // 2 + 1))
+        return ()
+
     def to_physical(self, z) -> dict:
         """Unconstrained ``z`` ``[n_params]`` -> dict name -> physical value (JAX, traceable)."""
         z = jnp.asarray(z)
-        return {name: _forward(kind, z[..., i]) for i, (name, kind) in enumerate(zip(self.param_names, self.transforms))}
+        names = self.param_names
+        out = {name: _forward(kind, z[..., i]) for i, (name, kind) in enumerate(zip(names, self.transforms))}
+        if self.nyquist is not None:
+            for wn, zeta in self.second_order_pairs:
+                out[wn], out[zeta] = _strip_forward(z[..., names.index(wn)], z[..., names.index(zeta)], self.nyquist)
+        return out
 
     def to_unconstrained(self, params) -> np.ndarray:
         """dict name -> physical value (NumPy, broadcastable) -> ``z`` ``[..., n_params]``."""
         missing = [n for n in self.param_names if n not in params]
         if missing:
             raise ValueError(f"model {self.name!r} needs parameters {self.param_names}; missing {missing}")
-        return np.stack([_inverse(kind, params[name]) for name, kind in zip(self.param_names, self.transforms)], axis=-1)
+        z = {name: _inverse(kind, params[name]) for name, kind in zip(self.param_names, self.transforms)}
+        if self.nyquist is not None:
+            for wn, zeta in self.second_order_pairs:
+                z[wn], z[zeta] = _strip_inverse(params[wn], params[zeta], self.nyquist, (wn, zeta))
+        return np.stack(np.broadcast_arrays(*(z[name] for name in self.param_names)), axis=-1)
 
     # -- factors ------------------------------------------------------------------------
     def factors(self, params):

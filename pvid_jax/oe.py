@@ -16,14 +16,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
-from scipy import special
 
 from pvid_jax import _noise, _uncertainty
 from pvid_jax._linalg import cholesky_solve
 from pvid_jax._numerics import float64
 from pvid_jax.analysis import first_crossing
 from pvid_jax.delay import discretize, forced_response, free_response, pade_coefficients
-from pvid_jax.models import DELAY_SCALE, Model, get_model
+from pvid_jax.models import Model, get_model
 from pvid_jax.runs import DataError, Runs
 
 __all__ = ["FittedModel", "OEFit", "fit_oe"]
@@ -401,10 +400,14 @@ def _lm_code(done):
 
 
 STALL_WINDOW = 10
-STALL_TOL = 10.0
+STALL_TOL = 100.0
 """A lane of :func:`_lm_pool` whose cost fell by less than STALL_TOL · cost_tol residual
 variances per step over STALL_WINDOW steps has stalled (a heavily damped crawl along a flat
-valley, where single steps never test as converged) and is done."""
+valley, where single steps never test as converged) and is done. With the default cost_tol,
+0.1 residual variance in 10 steps: a change of fit the data cannot tell from none. Measured
+on six 43-run campaigns (``synthetic.campaign(seed=0, 1, 2)``, default and light noise): 258
+of 258 runs converged, against 255 with 10 (three crawls along the precision model's
+lag-to-integrator and lead valleys cut off at 200 steps), the crossover medians within 0.1 %."""
 
 
 def _lm_pool(z0, fallback, data, *, cfg, max_steps, cost_tol, rtol, atol):
@@ -896,17 +899,14 @@ def _loop_jacobians(values, wc, *, model, plant):
     return (jax.vmap(jax.jacfwd(log_l, argnums=0))(values, wc), jax.vmap(jax.jacfwd(log_l, argnums=1))(values, wc))
 
 
-def _physical_derivative(model: Model, z):
-    """dθ/dz per parameter (the transforms are elementwise)."""
-    out = []
-    for kind, value in zip(model.transforms, z[: model.n_params]):
-        if kind == "positive":
-            out.append(np.exp(value))
-        elif kind == "delay":
-            out.append(DELAY_SCALE * special.expit(value))  # d softplus = logistic, no overflow
-        else:
-            out.append(1.0)
-    return np.array(out)
+def _physical_jacobian(model: Model, z):
+    """dθ/dz ``[runs, P, P]`` of the model's transforms at z ``[runs, P]``."""
+    def physical(zi):
+        values = model.to_physical(zi)
+        return jnp.stack([values[n] for n in model.param_names])
+
+    with float64():
+        return np.asarray(jax.vmap(jax.jacfwd(physical))(jnp.asarray(z)))
 
 
 @dataclass(frozen=True, eq=False)
@@ -1176,7 +1176,9 @@ def fit_oe(
             output (model Yp·Yc) or, with ``plant``, the pilot's output (model Yp). dt in s.
         model: a :class:`~pvid_jax.models.Model` or a name (``"crossover"``,
             ``"crossover-nm"``, ``"precision"``, ``"precision-k/s"``, ``"table1:N"``); see
-            :mod:`pvid_jax.models` and :func:`~pvid_jax.models.rational_model`.
+            :mod:`pvid_jax.models` and :func:`~pvid_jax.models.rational_model`. It is fitted
+            as ``model.sampled_at(runs.dt)`` (``fit.model``): every second-order section keeps
+            its damped frequency below the Nyquist frequency pi/dt, where samples can place it.
         delay: how the sampled input is taken between samples, then delayed by tau exactly:
             ``"cubic"`` (Catmull-Rom, default), ``"foh"`` (linear), ``"zoh"`` (held), or
             ``"pade:N"`` (e^{-tau s} by an order-N Padé approximant, cubic input).
@@ -1218,7 +1220,7 @@ def fit_oe(
         init_entry: Table 1 entry of the ARX start.
         cost_tol: ``"lm"`` stops a start when a step lowers the cost by less than ``cost_tol``
             times the residual variance (cost / number of residuals), or 10 steps by less than
-            100 times that (a stalled crawl along a flat valley); near a minimum the parameters
+            1000 times that (a stalled crawl along a flat valley); near a minimum the parameters
             are then within about sqrt(cost_tol) standard errors of it, for any record length.
         rtol, atol: solver tolerances on the unconstrained parameters and the residuals
             (``"lm"``: a rejected step shorter than ``rtol`` relative, a cost below ``atol``).
@@ -1242,7 +1244,7 @@ def fit_oe(
     Compiled once per (model, delay, noise model, loop, plant, solver settings) and data
     shape: fitting new data of the same shape does not recompile.
     """
-    cfg_model = get_model(model)
+    cfg_model = get_model(model).sampled_at(runs.dt)
     device_list = _device_list(devices)
     hold, pade_order = _parse_delay(delay)
     noise = _noise.parse_noise_model(noise_model)
@@ -1329,15 +1331,16 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
     variance = np.full(n_runs, np.nan)
     vaf = np.full(n_runs, np.nan)
     r2 = np.full(n_runs, np.nan)
+    transform = _physical_jacobian(model, np.where(np.isfinite(z_best[:, :P]), z_best[:, :P], 0.0))
     for i in range(n_runs):
         J = jac_z[i]
         if not np.all(np.isfinite(J)) or not np.all(np.isfinite(residual[i])):
             continue
         cr_z, variance_scaled = _uncertainty.cramer_rao(J, residual[i], n_linear=n_linear)
         mo_z = _uncertainty.morelli(J, residual[i], segments=[n_samples] * channels, n_linear=n_linear)
-        T = np.concatenate([_physical_derivative(model, z_best[i]), np.ones(cfg.n_params - P)])
-        cov_cr[i] = (T[:, None] * cr_z * T[None, :])[:P, :P]
-        cov[i] = (T[:, None] * mo_z * T[None, :])[:P, :P]
+        T = transform[i]
+        cov_cr[i] = T @ cr_z[:P, :P] @ T.T
+        cov[i] = T @ mo_z[:P, :P] @ T.T
         variance[i] = variance_scaled * data["scale"][i, 0] ** 2
         used = weight[i] > 0
         y = data["y"][i, 0, used]

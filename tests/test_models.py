@@ -273,3 +273,48 @@ def test_delay_of():
         assert float(get_model("crossover").delay_of({"wc": 1.0, "tau": 0.2})) == 0.2
         assert float(rational_model(0, 1, delay=False).delay_of({"K": 1.0, "p1": 2.0})) == 0.0
     assert models.DELAY_SCALE == 0.1
+
+
+DT = 1.0 / 12.0  # s: the seed's sampling; Nyquist pi/DT = 37.7 rad/s
+
+
+@pytest.mark.parametrize("model", [get_model("precision-k/s"), get_model("table1:8"),
+                                   rational_model(1, 4, integrator=True)], ids=lambda m: m.name)
+def test_sampled_model_keeps_every_mode_in_the_primary_strip(model):
+    # any unconstrained z gives poles with |Im s| < pi/dt (numpy's roots of each section's
+    # s² + 2 zeta wn s + wn²), real part -exp(z_zeta); the other parameters keep their transforms
+    sampled = model.sampled_at(DT)
+    assert sampled.nyquist == pytest.approx(np.pi / DT, rel=1e-15) and model.nyquist is None
+    z = np.random.default_rng(1).uniform(-30.0, 30.0, (300, model.n_params))
+    with jax.enable_x64(True):
+        p = {k: np.asarray(v) for k, v in sampled.to_physical(jnp.asarray(z)).items()}
+        plain = {k: np.asarray(v) for k, v in model.to_physical(jnp.asarray(z)).items()}
+    pairs = sampled.second_order_pairs
+    assert len(pairs) == {"precision-k/s": 1, "table1:8": 1}.get(model.name, 2)
+    for wn, zeta in pairs:
+        assert np.all(p[wn] > 0) and np.all(p[zeta] > 0) and np.all(np.isfinite(p[wn] * p[zeta]))
+        roots = np.array([np.roots([1.0, 2 * c * w, w * w]) for w, c in zip(p[wn], p[zeta])])
+        assert np.max(np.abs(roots.imag)) < sampled.nyquist * (1 + 1e-9)
+        np.testing.assert_allclose(p[wn] * p[zeta], np.exp(z[:, sampled.param_names.index(zeta)]), rtol=1e-12)
+    assert np.max(plain["wn" if "wn" in plain else pairs[0][0]]) > 1e10  # unsampled: unbounded
+    for name in set(model.param_names) - {n for pair in pairs for n in pair}:
+        np.testing.assert_array_equal(p[name], plain[name])
+
+
+def test_sampled_model_round_trip_and_out_of_strip_values():
+    model = get_model("crossover-nm")
+    sampled = model.sampled_at(DT)
+    # light, heavy and over-damped modes, below and above the Nyquist frequency
+    p = {"K": np.full(5, 2.0), "wn": np.array([0.5, 10.0, 37.0, 74.6, 1e4]),
+         "zeta": np.array([0.01, 0.2, 0.01, 0.9, 3.0]), "tau": np.full(5, 0.15)}
+    with jax.enable_x64(True):
+        back = sampled.to_physical(jnp.asarray(sampled.to_unconstrained(p)))
+    for k in p:
+        np.testing.assert_allclose(np.asarray(back[k]), p[k], rtol=1e-11)
+    # 74.6 rad/s with zeta 0.001 oscillates at 74.6 rad/s, aliased to 0.8 rad/s at 12 Hz
+    alias = {"K": 2.0, "wn": 74.6, "zeta": 1e-3, "tau": 0.15}
+    model.to_unconstrained(alias)
+    with pytest.raises(ValueError, match="Nyquist frequency 37.69"):
+        sampled.to_unconstrained(alias)
+    with pytest.raises(ValueError, match="dt must be > 0"):
+        model.sampled_at(0.0)

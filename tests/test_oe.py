@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from pvid_jax import synthetic
-from pvid_jax.oe import _solve_batch, fit_oe
+from pvid_jax.models import get_model
+from pvid_jax.oe import _physical_jacobian, _solve_batch, fit_oe
 from pvid_jax.runs import stack_runs
 
 DT = 1.0 / 12.0
@@ -23,6 +24,27 @@ def _crossover_runs(wc, tau, seeds, n_samples=600):
         signals.append({"input": u, "output": y + 0.3})  # an offset: the x0 / bias fit absorbs it
         truth.append({"wc": wc, "tau": tau})
     return stack_runs(signals, dt=DT, names=[f"r{s}" for s in seeds], conditions=["a"] * len(seeds), truth=truth)
+
+
+def test_transform_jacobian_of_the_standard_errors_against_finite_differences():
+    # d(physical)/dz, through which the covariance of z becomes that of the parameters, is not
+    # diagonal for a sampled model (wn and zeta share z); central differences of to_physical
+    import jax
+
+    model = get_model("precision-k/s").sampled_at(DT)
+    z = np.array([[0.7, -1.2, 0.1, -2.6, 0.7, 1.2], [0.3, 0.4, -0.5, 3.3, -4.0, -2.0]])
+    jacobian = _physical_jacobian(model, z)
+
+    def physical(v):
+        with jax.enable_x64(True):
+            values = model.to_physical(v)
+            return np.array([float(values[n]) for n in model.param_names])
+
+    h = 1e-6
+    for i in range(len(z)):
+        fd = np.stack([(physical(z[i] + h * e) - physical(z[i] - h * e)) / (2 * h) for e in np.eye(6)], axis=1)
+        np.testing.assert_allclose(jacobian[i], fd, rtol=1e-6, atol=1e-7)
+    assert abs(jacobian[0][3, 4]) > 1e-3  # wn depends on z_zeta
 
 
 def test_seed_loop_noise_free_crossover_nm():

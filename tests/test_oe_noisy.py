@@ -58,6 +58,8 @@ def test_campaign_default_beats_arx8():
     runs = synthetic.campaign().select(list(range(8)) + list(range(33, 37)))
     fit = fit_oe(runs, model="precision-k/s")
     assert np.all(fit.converged)
+    damped = fit.params["wn"] * np.sqrt(np.clip(1 - fit.params["zeta"] ** 2, 0, None))
+    assert np.all(damped < np.pi / runs.dt)  # no mode beyond the Nyquist frequency (aliased)
     error = np.abs(_crossover_error(fit.crossover()["wc"], runs))
     arx_error = np.abs(_crossover_error(fit_arx(runs, entry=8).crossover()["wc"], runs))
     assert np.median(error) <= np.median(arx_error)
