@@ -41,7 +41,7 @@ through an integrating plant, so the output error is dominated by a slow, nearly
 process; one free pole and one zero whiten it. Measured (README, "Noisy, closed-loop data"): on the
 seed loop with white noise at the pilot output it removes the closed-loop bias of plain output
 error (crossover mean error -39 % -> -0.3 %, 24 realisations); on the default campaign it beats
-ARX entry 8 (median 10.4 % vs 11.0 %, p90 18.3 % vs 30.5 %). None gives plain output error."""
+ARX entry 8 (median 9.97 % vs 11.0 %, p90 17.0 % vs 30.5 %). None gives plain output error."""
 
 LOOP_PADE_ORDER = 6
 """Padé order of the delay inside a simulated closed loop (``closed_loop=True``)."""

@@ -54,7 +54,7 @@ def test_campaign_default_beats_arx8():
     # Issue 3 target 3 on 12 runs of the default campaign (remnant and gusts, 8 '3g' + 4
     # 'level'): the default fit's median and 90th-percentile crossover errors are no worse
     # than ARX entry 8's on the same runs, and every run converges. Full campaign (README):
-    # 10.4 % / 18.3 % vs 11.0 % / 30.5 %, 43/43 converged.
+    # 9.97 % / 17.0 % vs 11.0 % / 30.5 %, 43/43 converged.
     runs = synthetic.campaign().select(list(range(8)) + list(range(33, 37)))
     fit = fit_oe(runs, model="precision-k/s")
     assert np.all(fit.converged)
@@ -70,8 +70,8 @@ def test_light_campaign_meets_the_aim():
     # Issue 3 target 3's aim, on the same 12 runs of the campaign with a tenth of the remnant and
     # gusts (ARX entry 8 there: about 2 % / 4 % on the whole campaign, near the issue's "such
     # data"): median <= 1 %, p90 <= 3 %, phase-margin median error <= 3 deg, every run
-    # converged. Measured on these runs: 0.69 % / 2.90 %, 0.5 deg; whole campaign (README)
-    # 0.65 % / 2.53 %, 0.49 deg, 43/43.
+    # converged. Measured on the whole campaign (README):
+    # 0.73 % / 2.47 %, 0.49 deg, 43/43.
     runs = synthetic.campaign(noise_scale=synthetic.LIGHT_NOISE).select(list(range(8)) + list(range(33, 37)))
     fit = fit_oe(runs, model="precision-k/s")
     assert np.all(fit.converged)
@@ -88,7 +88,7 @@ def test_real_first_order_trials(cphs_dir):
     # Issue 3 target 5 on two trials per person of the cphs2017 fo task (Yc = 1/s, 60 Hz):
     # every trial converges, delays are plausible, the fitted Yp agrees with the Fourier ratio
     # U/E at the excited sines over the two steady periods (the data set's non-parametric
-    # reference), and one person's crossovers agree. Measured: tau 0.243, 0.086 (flagged
+    # reference), and one person's crossovers agree. Measured before commit 4bb2d18: tau 0.243, 0.086 (flagged
     # delay_identifiable False), 0.163, 0.152 s; median differences 0.8-2.3 dB and 3-24 deg.
     import pvid_jax as pv
 
