@@ -178,7 +178,8 @@ class Model:
         name: the model's name (``"crossover-nm"``, ``"table1:8"``, ``"rational(1,3,integrator)"``).
         param_names: parameter names in the order of the unconstrained vector z.
         transforms: per parameter, ``"positive"`` (exp), ``"delay"`` (0.1 s·softplus) or
-            ``"real"`` (identity).
+            ``"real"`` (identity); with :attr:`nyquist` set, each (wn, zeta) pair of
+            :attr:`second_order_pairs` takes the primary-strip transform instead.
         kind: internal family (``"crossover"``, ``"crossover-nm"``, ``"precision"``,
             ``"table1"``, ``"rational"``).
         entry: Table 1 entry (1-8) for kind ``"table1"``, else 0.
