@@ -851,9 +851,10 @@ def _rows_to_params(model: Model, theta):
     return {n: theta[j] for j, n in enumerate(model.param_names)}
 
 
-def _params_to_rows(model: Model, params: dict) -> np.ndarray:
-    """Physical values ``{name: [runs] or scalar}`` -> rows ``[runs, P]`` (or ``[P]``) in model order."""
-    return np.stack([np.asarray(params[n], float) for n in model.param_names], axis=-1)
+def _params_to_rows(model: Model, params: dict, xp=np):
+    """Physical values ``{name: [runs] or scalar}`` -> rows ``[runs, P]`` (or ``[P]``) in model
+    order, with the array module ``xp``: NumPy, or jax.numpy inside a trace."""
+    return xp.stack([xp.asarray(params[n], float) for n in model.param_names], axis=-1)
 
 
 # Jitted per model (and plant): run eagerly, op by op, a first call compiled ~50 small programs.
@@ -901,10 +902,7 @@ def _loop_jacobians(values, wc, *, model, plant):
 
 def _physical_jacobian(model: Model, z):
     """dθ/dz ``[runs, P, P]`` of the model's transforms at z ``[runs, P]``."""
-    def physical(zi):
-        values = model.to_physical(zi)
-        return jnp.stack([values[n] for n in model.param_names])
-
+    physical = lambda zi: _params_to_rows(model, model.to_physical(zi), jnp)
     with float64():
         return np.asarray(jax.vmap(jax.jacfwd(physical))(jnp.asarray(z)))
 
