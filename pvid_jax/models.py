@@ -53,6 +53,7 @@ frequency responses are complex (absolute magnitude, phase in rad).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, replace
 
 import jax
@@ -437,10 +438,16 @@ class Model:
             else:  # gains
                 p[name] = 1.0
         with jax.enable_x64(True):
-            value = float(np.abs(np.asarray(self.frequency_response({k: jnp.asarray(v) for k, v in p.items()}, wc))))
+            value = float(_magnitude(self, {k: jnp.asarray(v) for k, v in p.items()}, wc))
         gain_name = self.param_names[0]
         p[gain_name] = p[gain_name] * float(magnitude) / value
         return p
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _magnitude(model: Model, params, omega):
+    """|H(jω)| as one compiled program (op by op, a dozen small compilations per model)."""
+    return jnp.abs(model.frequency_response(params, omega))
 
 
 def rational_model(n_zeros: int, n_poles: int, *, integrator: bool = False, delay: bool = True) -> Model:

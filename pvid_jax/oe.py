@@ -900,11 +900,16 @@ def _loop_jacobians(values, wc, *, model, plant):
     return (jax.vmap(jax.jacfwd(log_l, argnums=0))(values, wc), jax.vmap(jax.jacfwd(log_l, argnums=1))(values, wc))
 
 
-def _physical_jacobian(model: Model, z):
-    """dθ/dz ``[runs, P, P]`` of the model's transforms at z ``[runs, P]``."""
-    physical = lambda zi: _params_to_rows(model, model.to_physical(zi), jnp)
-    with float64():
-        return np.asarray(jax.vmap(jax.jacfwd(physical))(jnp.asarray(z)))
+@functools.partial(jax.jit, static_argnames=("model", "noise"), compiler_options=_RUN_ONCE)
+def _physical_batch(z, *, model: Model, noise):
+    """Per run of z ``[runs, P + noise]``: the physical parameters (name -> ``[runs]``), the
+    Jacobian dθ/dz ``[runs, P, P]`` of the model's transforms, and the noise polynomials (C, D).
+    One program: run op by op, these conversions compiled ~40 small programs (~1.5 s)."""
+    P = model.n_params
+    physical = jax.vmap(model.to_physical)(z[:, :P])
+    rows = lambda zi: _params_to_rows(model, model.to_physical(zi), jnp)
+    transform = jax.vmap(jax.jacfwd(rows))(jnp.where(jnp.isfinite(z[:, :P]), z[:, :P], 0.0))
+    return physical, transform, jax.vmap(lambda zn: _noise.polynomials(noise, zn))(z[:, P:])
 
 
 @dataclass(frozen=True, eq=False)
@@ -1319,7 +1324,8 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
     n_runs = runs.n_runs
     P = model.n_params
     with float64():
-        physical = {k: np.asarray(v) for k, v in jax.vmap(model.to_physical)(jnp.asarray(z_best[:, :P])).items()}
+        physical, transform, C_D = jax.tree.map(np.asarray, _physical_batch(jnp.asarray(z_best), model=model,
+                                                                            noise=cfg.noise))
     weight = data["weight"]
     channels = cfg.channels
     n_samples = runs.n_samples
@@ -1329,7 +1335,6 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
     variance = np.full(n_runs, np.nan)
     vaf = np.full(n_runs, np.nan)
     r2 = np.full(n_runs, np.nan)
-    transform = _physical_jacobian(model, np.where(np.isfinite(z_best[:, :P]), z_best[:, :P], 0.0))
     for i in range(n_runs):
         J = jac_z[i]
         if not np.all(np.isfinite(J)) or not np.all(np.isfinite(residual[i])):
@@ -1358,9 +1363,6 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
     else:
         identifiable = np.zeros(n_runs, bool)
     n_states = beta.shape[1] - channels
-    with float64():
-        C_D = [np.asarray(v) for v in jax.vmap(lambda zn: _noise.polynomials(cfg.noise, zn))(
-            jnp.asarray(z_best[:, P:]))]
     return OEFit(
         model=model, plant=cfg.plant, params=physical, tau=tau, converged=converged,
         result=tuple(_RESULT_NAMES[c] for c in code_best), n_steps=np.asarray(steps), cost=cost_best,

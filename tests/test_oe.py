@@ -5,7 +5,7 @@ import pytest
 
 from pvid_jax import synthetic
 from pvid_jax.models import get_model
-from pvid_jax.oe import _physical_jacobian, _solve_batch, fit_oe
+from pvid_jax.oe import _physical_batch, _solve_batch, fit_oe
 from pvid_jax.runs import stack_runs
 
 DT = 1.0 / 12.0
@@ -33,7 +33,8 @@ def test_transform_jacobian_of_the_standard_errors_against_finite_differences():
 
     model = get_model("precision-k/s").sampled_at(DT)
     z = np.array([[0.7, -1.2, 0.1, -2.6, 0.7, 1.2], [0.3, 0.4, -0.5, 3.3, -4.0, -2.0]])
-    jacobian = _physical_jacobian(model, z)
+    with jax.enable_x64(True):
+        jacobian = np.asarray(_physical_batch(z, model=model, noise=("none", 0, 0))[1])
 
     def physical(v):
         with jax.enable_x64(True):
