@@ -6,9 +6,11 @@ scipy.optimize.least_squares with the model simulated by scipy.signal.lsim on th
 cubic-interpolated input, from the same 8 starts, with the initial state and an output bias as
 extra parameters.
 
-    python benchmarks/bench_campaign.py [--peer-runs N] [--clean]
+    python benchmarks/bench_campaign.py [--peer-runs N] [--clean] [--devices N]
 
 --peer-runs N fits the peer on the first N runs only and scales its time to all runs.
+--devices N exposes the CPU as N JAX host devices (XLA_FLAGS, set before JAX starts) and
+shards pvid_jax's runs over them (fit_oe(devices=N)); the peer stays one process.
 Ends with one JSON line.
 """
 
@@ -18,9 +20,23 @@ import argparse
 import json
 import os
 import platform
+import sys
 import time
 
-import jax
+
+def _host_devices(argv) -> None:
+    """--devices N, read before JAX starts: XLA fixes the number of CPU devices then."""
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--devices", type=int, default=1)
+    n = pre.parse_known_args(argv)[0].devices
+    if n > 1:
+        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count={n}"
+
+
+if __name__ == "__main__":
+    _host_devices(sys.argv[1:])
+
+import jax  # after XLA_FLAGS
 import numpy as np
 import scipy
 from scipy import interpolate, optimize, signal
@@ -98,11 +114,13 @@ def main():
     parser.add_argument("--clean", action="store_true", help="campaign without remnant and gusts")
     parser.add_argument("--noise-model", default="none",
                         help="fit_oe noise model (default none: plain output error, the peer's cost)")
+    parser.add_argument("--devices", type=int, default=1, help="JAX host devices for pvid_jax (runs sharded)")
     args = parser.parse_args()
+    devices = args.devices if args.devices > 1 else None
 
     print(f"machine: {platform.machine()} {platform.processor() or ''} cores={os.cpu_count()} "
           f"python {platform.python_version()} jax {jax.__version__} numpy {np.__version__} scipy {scipy.__version__} "
-          f"pvid_jax {pvid_jax.__version__} device {jax.devices()[0]}")
+          f"pvid_jax {pvid_jax.__version__} devices {len(jax.devices())} x {jax.devices()[0].device_kind}")
     kwargs = dict(remnant=False, gusts=False) if args.clean else {}
     runs = synthetic.campaign(seed=0, **kwargs)
     again = synthetic.campaign(seed=1, **kwargs)  # same shapes, new data: steady state, no recompilation
@@ -110,13 +128,13 @@ def main():
 
     noise_model = None if args.noise_model == "none" else args.noise_model
     start = time.perf_counter()
-    oe.fit_oe(again, model="precision-k/s", noise_model=noise_model)
+    oe.fit_oe(again, model="precision-k/s", noise_model=noise_model, devices=devices)
     first_s = time.perf_counter() - start
     start = time.perf_counter()
-    fit = oe.fit_oe(runs, model="precision-k/s", noise_model=noise_model)
+    fit = oe.fit_oe(runs, model="precision-k/s", noise_model=noise_model, devices=devices)
     pvid_s = time.perf_counter() - start
     start = time.perf_counter()
-    oe.fit_oe(again, model="precision-k/s", noise_model=noise_model)  # the first call's data, compiled
+    oe.fit_oe(again, model="precision-k/s", noise_model=noise_model, devices=devices)  # the first call's data, compiled
     compile_s = max(first_s - (time.perf_counter() - start), 0.0)
     pvid_err = 100 * np.abs(fit.crossover()["wc"] / truth_wc - 1)
     print(f"pvid_jax: {pvid_s:.2f} s steady state, ~{compile_s:.1f} s compilation, "
@@ -148,7 +166,7 @@ def main():
                       "peer_s": round(peer_s, 2), "peer_runs_measured": n_peer, "ratio": round(ratio, 3),
                       "pvid_wc_err_median": round(float(np.median(pvid_err)), 3),
                       "peer_wc_err_median": round(float(np.nanmedian(peer_err)), 3),
-                      "clean": bool(args.clean)}))
+                      "clean": bool(args.clean), "devices": args.devices}))
 
 
 if __name__ == "__main__":
