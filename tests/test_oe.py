@@ -85,6 +85,22 @@ def test_fractional_delay_recovered_and_batch_equals_single():
     np.testing.assert_allclose(alone.params["wc"][0], batch.params["wc"][1], rtol=1e-9)
 
 
+def test_noise_polynomials_recover_a_known_arma_output_noise():
+    # Open loop (the input does not see the noise), so the noise model is identifiable alone:
+    # ARMA(1,1) noise made by scipy's lfilter, H(q) = (1 + 0.5 q^-1)/(1 - 0.8 q^-1), on 4 runs.
+    from scipy import signal
+
+    runs = _crossover_runs(2.0, 0.2083, seeds=[5, 6, 7, 8], n_samples=2400)
+    rng = np.random.default_rng(3)
+    for i in range(runs.n_runs):
+        runs.output[i] += 0.05 * signal.lfilter([1.0, 0.5], [1.0, -0.8], rng.standard_normal(runs.n_samples))
+    fit = fit_oe(runs, model="crossover", starts=2, noise_model="arma:1,1")
+    assert np.all(fit.converged)
+    np.testing.assert_allclose(fit.noise_C, np.tile([1.0, 0.5], (4, 1)), atol=0.06)  # s.e. ~0.02 at N = 2400
+    np.testing.assert_allclose(fit.noise_D, np.tile([1.0, -0.8], (4, 1)), atol=0.04)
+    np.testing.assert_allclose(fit.params["wc"], 2.0, rtol=2e-2)
+
+
 def test_runs_in_groups_equal_one_call_and_report_progress():
     runs = _crossover_runs(2.0, 0.2083, seeds=[1, 2, 3])
     whole = fit_oe(runs, model="crossover", starts=2)
