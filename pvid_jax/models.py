@@ -255,22 +255,26 @@ class Model:
         """Unconstrained ``z`` ``[n_params]`` -> dict name -> physical value (JAX, traceable)."""
         z = jnp.asarray(z)
         names = self.param_names
-        out = {name: _forward(kind, z[..., i]) for i, (name, kind) in enumerate(zip(names, self.transforms))}
+        strip = {}
         if self.nyquist is not None:
             for wn, zeta in self.second_order_pairs:
-                out[wn], out[zeta] = _strip_forward(z[..., names.index(wn)], z[..., names.index(zeta)], self.nyquist)
-        return out
+                strip[wn], strip[zeta] = _strip_forward(z[..., names.index(wn)], z[..., names.index(zeta)],
+                                                        self.nyquist)
+        return {name: strip[name] if name in strip else _forward(kind, z[..., i])
+                for i, (name, kind) in enumerate(zip(names, self.transforms))}
 
     def to_unconstrained(self, params) -> np.ndarray:
         """dict name -> physical value (NumPy, broadcastable) -> ``z`` ``[..., n_params]``."""
         missing = [n for n in self.param_names if n not in params]
         if missing:
             raise ValueError(f"model {self.name!r} needs parameters {self.param_names}; missing {missing}")
-        z = {name: _inverse(kind, params[name]) for name, kind in zip(self.param_names, self.transforms)}
+        strip = {}
         if self.nyquist is not None:
             for wn, zeta in self.second_order_pairs:
-                z[wn], z[zeta] = _strip_inverse(params[wn], params[zeta], self.nyquist, (wn, zeta))
-        return np.stack(np.broadcast_arrays(*(z[name] for name in self.param_names)), axis=-1)
+                strip[wn], strip[zeta] = _strip_inverse(params[wn], params[zeta], self.nyquist, (wn, zeta))
+        z = [strip[name] if name in strip else _inverse(kind, params[name])
+             for name, kind in zip(self.param_names, self.transforms)]
+        return np.stack(np.broadcast_arrays(*z), axis=-1)
 
     # -- factors ------------------------------------------------------------------------
     def factors(self, params):
