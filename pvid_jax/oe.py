@@ -29,7 +29,8 @@ __all__ = ["FittedModel", "OEFit", "fit_oe"]
 
 _HOLDS = ("zoh", "foh", "cubic")
 _SOLVERS = ("lm", "optimistix-lm", "gauss-newton", "dogleg", "bfgs", "lbfgs", "adam")
-_RESULT_NAMES = tuple(optx.RESULTS._name_to_item)  # successful, max_steps_reached, ...
+_SOLVER_RESULTS = tuple(optx.RESULTS._name_to_item)  # successful, max_steps_reached, ...
+_RESULT_NAMES = _SOLVER_RESULTS + ("delay_beyond_pade_range",)
 
 DEFAULT_DELAY_RANGE = (0.03, 0.6)
 """s: the default span of the start delays (geometric spacing)."""
@@ -319,7 +320,7 @@ def _make_solver(solver: str, rtol: float, atol: float):
 
 def _result_code(result):
     code = jnp.zeros((), jnp.int32)
-    for index, name in enumerate(_RESULT_NAMES):
+    for index, name in enumerate(_SOLVER_RESULTS):
         code = jnp.where(result == getattr(optx.RESULTS, name), index, code)
     return code
 
@@ -642,6 +643,41 @@ def _diagnose_batch(z, data, *, cfg):
 # ---------------------------------------------------------------------------------------------
 # initial estimate: ARX -> frequency response -> model parameters at each start delay
 # ---------------------------------------------------------------------------------------------
+
+
+PADE_PHASE_TOL_DEG = 1.0
+"""A fit whose delay is a Padé approximant (``closed_loop=True``, ``delay="pade:N"``) has
+found a delay only where the approximant's phase is within this of -ωτ at the crossover. Its
+phase saturates at -N·180° (order 6 at 1° error: ωτ = 7.7), so a delay running off to
+thousands of seconds turns it into an all-pass of -N·180°, for even N a loop with no delay
+at all: a good simulation, but no delay (3 of the 43 closed-loop fits of ``campaign()``
+before this check, tau 697-7226 s)."""
+
+
+def _pade_phase_error_deg(order: int, x):
+    """|arg Q(jx) + x| in degrees, Q the order-N Padé approximant of e^{-σ}, its phase
+    continuous from 0 (a sum of factor angles)."""
+    roots = np.roots(pade_coefficients(order)[::-1])
+    x = np.asarray(x, float)
+    angles = np.arctan2(x[..., None] - roots.imag, -roots.real) - np.arctan2(-roots.imag, -roots.real)
+    return np.degrees(np.abs(x - 2.0 * np.sum(angles, axis=-1)))
+
+
+def _delay_represented(cfg: _Config, z):
+    """``[runs, starts]`` bool: each start's Padé delay is within :data:`PADE_PHASE_TOL_DEG` of
+    e^{-jωτ} at its crossover (True for an interpolated delay, or where there is no crossing).
+    The loop's magnitude, hence its crossover, does not depend on how the delay is represented."""
+    order = cfg.loop_pade_order if cfg.closed_loop else cfg.pade_order
+    if not order or not cfg.model.delay:
+        return np.ones(z.shape[:2], bool)
+    flat = np.reshape(z, (-1, z.shape[-1]))[:, : cfg.n_model]
+    flat = np.where(np.all(np.isfinite(flat), axis=1, keepdims=True), flat, 0.0)
+    with float64():
+        physical = jax.tree.map(np.asarray, _physical_batch(jnp.asarray(flat), model=cfg.model, noise=("none", 0, 0))[0])
+    wc = _crossover_values(cfg.model, physical, cfg.plant)["wc"]
+    with np.errstate(invalid="ignore"):
+        error = _pade_phase_error_deg(order, np.where(np.isfinite(wc), wc, 0.0) * physical["tau"])
+    return np.reshape(~(error > PADE_PHASE_TOL_DEG), z.shape[:2])
 
 
 def _plant_at(plant, s, xp=np):
@@ -1022,8 +1058,10 @@ class OEFit:
         model: the fitted :class:`~pvid_jax.models.Model`; plant: Yc (num, den) or None.
         params: name -> ``[runs]`` physical values (s, rad/s, gains).
         tau: ``[runs]`` delay (s) (0 for a model without a delay).
-        converged: ``[runs]`` bool: the solver reported success and the cost is finite.
-        result: ``[runs]`` solver result names (``"successful"``, ``"nonlinear_max_steps_reached"``, ...).
+        converged: ``[runs]`` bool: the solver reported success, the cost is finite and, where
+            the delay is a Padé approximant, it represents a delay (:data:`PADE_PHASE_TOL_DEG`).
+        result: ``[runs]`` solver result names (``"successful"``, ``"nonlinear_max_steps_reached"``,
+            ...), or ``"delay_beyond_pade_range"`` where no start's Padé delay is a delay.
         n_steps: ``[runs]`` solver steps of the kept start.
         cost: ``[runs]`` Σ r² of the (whitened, rms-scaled) residuals at the optimum.
         start_costs: ``[runs, starts]`` final cost of every start; start_converged ``[runs,
@@ -1296,9 +1334,13 @@ def fit_oe(
             device_list, np.stack([z0, fallback], axis=2), jdata, runs_per_call, progress, cfg=cfg, solver=solver,
             max_steps=int(max_steps), cost_tol=float(cost_tol), rtol=float(rtol), atol=float(atol))
     finite = np.isfinite(cost) & np.all(np.isfinite(z), axis=-1)
-    ranked = np.where(finite, cost, np.inf)
+    represented = _delay_represented(cfg, z)
+    # the best start whose delay is a delay; the best of all where none is (then flagged)
+    usable = finite & (represented | ~np.any(finite & represented, axis=1, keepdims=True))
+    ranked = np.where(usable, cost, np.inf)
     best = np.argmin(ranked, axis=1)
     rows = np.arange(runs.n_runs)
+    code = np.where(represented, code, _RESULT_NAMES.index("delay_beyond_pade_range"))
     z_best = z[rows, best]
     cost_best = cost[rows, best]
     code_best = code[rows, best]

@@ -5,7 +5,7 @@ import pytest
 
 from pvid_jax import synthetic
 from pvid_jax.models import get_model
-from pvid_jax.oe import _physical_batch, _solve_batch, fit_oe
+from pvid_jax.oe import _pade_phase_error_deg, _physical_batch, _solve_batch, fit_oe
 from pvid_jax.runs import stack_runs
 
 DT = 1.0 / 12.0
@@ -178,3 +178,19 @@ def test_grouped_map_equals_one_vmap(n):
     for got, want in zip(grouped, jax.vmap(f)(xs)):
         assert got.shape == want.shape
         np.testing.assert_array_equal(got, want)
+
+
+@pytest.mark.parametrize("order", [2, 6])
+def test_pade_phase_error_is_the_continuous_phase_of_python_controls_pade(order):
+    # The check that a closed-loop delay is still a delay: the unwrapped phase of python-control's
+    # Pade approximant of e^{-s} on a fine grid of s = jx, against -x. For large x the phase
+    # saturates at -order·180 deg.
+    control = pytest.importorskip("control")
+    num, den = control.pade(1.0, order)
+    x = np.linspace(0.0, 60.0, 600_001)
+    phase = np.unwrap(np.angle(np.polyval(num, 1j * x) / np.polyval(den, 1j * x)))
+    reference = np.degrees(np.abs(phase + x))
+    at = np.array([0.5, 2.0, 7.7, 20.0, 60.0])
+    np.testing.assert_allclose(_pade_phase_error_deg(order, at), np.interp(at, x, reference), rtol=1e-6, atol=1e-9)
+    far = 1e4  # the phase there is within 1 deg of -order·180
+    assert _pade_phase_error_deg(order, far) == pytest.approx(np.degrees(far) - order * 180.0, abs=1.0)

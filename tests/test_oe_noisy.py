@@ -37,6 +37,31 @@ def test_white_noise_default_is_unbiased_and_no_worse_than_arx8(white):
     assert abs(np.mean(fit.tau - truth_tau)) < 2.5 * np.std(fit.tau, ddof=1) / np.sqrt(N_WHITE)
 
 
+def test_white_noise_closed_loop_is_unbiased(white):
+    # Issue 3 target 2: the closed-loop fit (the loop simulated from the forcing) has no
+    # significant crossover bias. Measured: mean +1.58 % +- 3.06 % (s.e.), median |error|
+    # 6.42 % (above ARX entry 8's 4.82 %: the forcing alone carries less information; README).
+    runs = white[0]
+    fit = fit_oe(runs, model="crossover-nm", closed_loop=True)
+    assert np.all(fit.converged)
+    error = _crossover_error(fit.crossover()["wc"], runs)
+    assert abs(error.mean()) < 2.5 * error.std(ddof=1) / np.sqrt(N_WHITE)
+
+
+def test_closed_loop_delay_does_not_run_off_past_its_pade_range():
+    # Campaign run 32 (tau 0.19 s): every start of the closed-loop fit reaches about the same
+    # cost, the best with tau = 7226 s, where the loop's Pade-6 delay is an all-pass of
+    # -1080 deg, i.e. no delay; it was reported converged, phase margin -766 740 deg. The fit now
+    # keeps the best start whose Pade delay matches e^{-jwt} at its crossover (tau 0.076 s,
+    # phase margin 38.7 deg against 45.0).
+    runs = synthetic.campaign().select([32])
+    fit = fit_oe(runs, model="precision-k/s", closed_loop=True)
+    truth = runs.truth[0]
+    assert fit.converged[0]
+    assert abs(fit.tau[0] - truth["tau"]) < 0.5
+    assert abs(fit.crossover()["phase_margin_deg"][0] - truth["phase_margin_deg"]) < 20.0
+
+
 @pytest.mark.parametrize("corrected", [True, False])
 def test_reported_standard_errors_match_the_scatter(white, corrected):
     # Issue 3 target 4: mean reported standard error within a factor 1.5 of the observed scatter
