@@ -1244,7 +1244,9 @@ def fit_oe(
             measured output (with a plant: the pilot's output and the error). Consistent under
             remnant. The delay inside the loop is an order-``loop_pade_order`` Padé
             approximant (the cubic interpolation of a signal simulated inside the loop would
-            be non-causal); the forcing itself is taken with the cubic hold.
+            be non-causal); the forcing itself is taken with the cubic hold. A start counts
+            only where that approximant is within :data:`PADE_PHASE_TOL_DEG` of e^{-jωτ} at
+            its crossover (a run with none: ``result`` ``"delay_beyond_pade_range"``).
         plant: known Yc as (num, den), descending powers of s. The model is then Yp;
             open-loop results (:meth:`OEFit.crossover`, :meth:`OEFit.frequency_response`)
             are for Yp·Yc.
