@@ -61,6 +61,19 @@ def test_seed_loop_noise_free_crossover_nm():
     assert fit.crossover()["wc"][0] == pytest.approx(truth["wc"], rel=3e-3)
 
 
+@pytest.mark.parametrize("delay, expected_tau", [("zoh", 0.15 - synthetic.DT / 2), ("foh", 0.15), ("pade:6", 0.15)])
+def test_seed_loop_noise_free_other_holds(delay, expected_tau):
+    # The zoh hold delays the input by half a sample on average, so its fitted delay is the
+    # truth less T/2 (the seed's hold bias); foh and a Pade-6 delay (cubic input) recover it.
+    # Measured: zoh 0.10942 s (0.15 - T/2 = 0.10833), foh 0.15216, pade:6 0.15019; crossover
+    # +0.05, +0.19, +0.004 %.
+    runs = synthetic.seed_loop()
+    fit = fit_oe(runs, model="crossover-nm", starts=2, delay=delay)
+    assert fit.converged[0]
+    assert abs(fit.tau[0] - expected_tau) < 3e-3
+    assert fit.crossover()["wc"][0] == pytest.approx(runs.truth[0]["wc"], rel=3e-3)
+
+
 def test_clean_campaign_precision_k_s():
     # The campaign without remnant and gusts (truth from the fine-grid simulation). Runs 33,
     # 35, 38 and 42 once ended at the step limit: the frequency-domain start fit had run the
