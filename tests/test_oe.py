@@ -74,6 +74,19 @@ def test_seed_loop_noise_free_other_holds(delay, expected_tau):
     assert fit.crossover()["wc"][0] == pytest.approx(runs.truth[0]["wc"], rel=3e-3)
 
 
+@pytest.mark.parametrize("solver", ["gauss-newton", "dogleg"])
+def test_seed_loop_noise_free_optimistix_solvers(solver):
+    # optimistix's Gauss-Newton and dogleg from the same starts. The ARMA(1,1) noise model
+    # starts white (c = d = 0), where its two columns of the Jacobian are collinear, so these
+    # solvers need a least-squares (SVD) linear solve; with QR both stopped "singular" at step 2.
+    # Measured: tau 0.15019 s, crossover +0.004 % with either.
+    runs = synthetic.seed_loop()
+    fit = fit_oe(runs, model="crossover-nm", starts=2, solver=solver)
+    assert fit.converged[0]
+    assert abs(fit.tau[0] - 0.15) < 2e-3
+    assert fit.crossover()["wc"][0] == pytest.approx(runs.truth[0]["wc"], rel=3e-3)
+
+
 def test_clean_campaign_precision_k_s():
     # The campaign without remnant and gusts (truth from the fine-grid simulation). Runs 33,
     # 35, 38 and 42 once ended at the step limit: the frequency-domain start fit had run the
