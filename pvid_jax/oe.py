@@ -1259,9 +1259,10 @@ def fit_oe(
             ``"adam"`` (optax). Each runs per lane, not pooled. Measured on the seed loop, 2
             starts: noise-free, all but ``"adam"`` (200 steps, flagged) reach tau = 0.1502 s,
             ``"optimistix-lm"`` without meeting its step tolerance (flagged: the noise
-            polynomials are free on noise-free data); with white noise (16 realisations)
-            ``"gauss-newton"``, undamped, put two crossovers 62-92 % low and failed on two runs,
-            where ``"lm"``, ``"optimistix-lm"`` and ``"dogleg"`` agree.
+            polynomials are free on noise-free data); with white noise ``"gauss-newton"``,
+            undamped, put 2 of 16 crossovers 62-92 % low and failed on 2 (``"lm"`` and
+            ``"dogleg"`` agree to 1e-3 on 3 of 4 realisations compared, 8.6 % vs 6.2 % error
+            on the fourth).
         max_steps: solver step limit per start; a run that reaches it is flagged
             (``converged`` False), never hidden.
         delay_range: (low, high) s for the start delays.
