@@ -87,6 +87,24 @@ def test_seed_loop_noise_free_optimistix_solvers(solver):
     assert fit.crossover()["wc"][0] == pytest.approx(runs.truth[0]["wc"], rel=3e-3)
 
 
+@pytest.mark.parametrize("closed_loop", [False, True])
+def test_seed_loop_pilot_output_with_a_known_plant(closed_loop):
+    # The seed's pilot alone, Yp = K e^{-tau s}/(s²/wn² + 2 zeta s/wn + 1), fitted from the
+    # error to the stick with Yc = 1/s given; closed_loop=True simulates the loop from the
+    # forcing and fits both the stick and the error (two channels). Truth: K 2, tau 0.15 s,
+    # wn 10 rad/s, zeta 0.2. Measured: tau 0.1503 s, wn 10.001 (10.004), zeta 0.1990 (0.1992).
+    from pvid_jax.models import rational_model
+
+    runs = synthetic.seed_loop(output="pilot")
+    fit = fit_oe(runs, model=rational_model(0, 2), plant=((1.0,), (1.0, 0.0)), closed_loop=closed_loop, starts=2)
+    assert fit.converged[0]
+    assert abs(fit.tau[0] - 0.15) < 2e-3
+    assert fit.params["K"][0] == pytest.approx(2.0, rel=5e-3)
+    assert fit.params["wn1"][0] == pytest.approx(10.0, rel=2e-2)
+    assert fit.params["zeta1"][0] == pytest.approx(0.2, rel=2e-2)
+    assert fit.crossover()["wc"][0] == pytest.approx(runs.truth[0]["wc"], rel=3e-3)  # of Yp·Yc
+
+
 def test_clean_campaign_precision_k_s():
     # The campaign without remnant and gusts (truth from the fine-grid simulation). Runs 33,
     # 35, 38 and 42 once ended at the step limit: the frequency-domain start fit had run the
