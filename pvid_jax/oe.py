@@ -1229,6 +1229,9 @@ def fit_oe(
             default noise model: cubic tau 0.15019 s, K 2.00000, wn 9.9996, zeta 0.1991,
             crossover +0.004 %; foh tau 0.15218 s, zeta 0.1882 (-5.9 %), crossover +0.10 %;
             zoh tau 0.10946 s (the half-sample hold bias, -T/2 = -42 ms), zeta 0.1940.
+            With tau under a sample, cubic and foh read the input sample at or after the
+            output sample they predict; on closed-loop data with noise on the measured output
+            a direct fit can exploit that and shrink tau (README, "Within a sample").
         noise_model: ``"arma:p,q"`` (default ``"arma:1,1"``, :data:`DEFAULT_NOISE_MODEL`) or
             ``"ar:p"``: a discrete noise model H(q) = C(q)/D(q) (monic, stable and minimum
             phase by a reflection-coefficient parametrisation) whose inverse whitens the
