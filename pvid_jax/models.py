@@ -85,11 +85,11 @@ def _forward(kind: str, z):
     return z
 
 
-def _inverse(kind: str, p):
+def _inverse(kind: str, p, name: str):
     p = np.asarray(p, dtype=np.float64)
     if kind == "positive":
         if np.any(~(p > 0)):
-            raise ValueError(f"a positive parameter must be > 0; got {p}")
+            raise ValueError(f"{name} must be > 0 (a positive parameter); got {p}")
         return np.log(p)
     if kind == "delay":
         if np.any(~(p > 0)):
@@ -272,7 +272,7 @@ class Model:
         if self.nyquist is not None:
             for wn, zeta in self.second_order_pairs:
                 strip[wn], strip[zeta] = _strip_inverse(params[wn], params[zeta], self.nyquist, (wn, zeta))
-        z = [strip[name] if name in strip else _inverse(kind, params[name])
+        z = [strip[name] if name in strip else _inverse(kind, params[name], name)
              for name, kind in zip(self.param_names, self.transforms)]
         return np.stack(np.broadcast_arrays(*z), axis=-1)
 

@@ -817,13 +817,25 @@ def _initial_estimates(runs: Runs, cfg: _Config, *, init, starts, delay_range, i
         weights = _band_weights(runs, grid)
     elif isinstance(init, dict):
         arx, response, wc0, weights = None, None, None, None
+        optional = {"tau"} if model.delay else set()
+        missing = [n for n in model.param_names if n not in init and n not in optional]
+        unknown = sorted(set(init) - set(model.param_names))
+        if missing or unknown:
+            raise ValueError(f"init for model {model.name!r} needs {list(model.param_names)} ('tau' may be left to "
+                             f"the start delays); missing {missing}, not parameters of the model {unknown}")
+        for name, value in init.items():
+            if np.size(value) not in (1, runs.n_runs):
+                raise ValueError(f"init[{name!r}] has {np.size(value)} values; it needs one, or one per run "
+                                 f"({runs.n_runs})")
+        if "tau" in init:  # every start begins at the given delay
+            delays = np.full(len(delays), float(init["tau"]) if np.size(init["tau"]) == 1 else np.nan)
     else:
         raise ValueError(f"Unknown init: {init!r}. It needs to be 'arx' or a dict of parameter values")
     for i in range(runs.n_runs):
         for k, tau in enumerate(delays):
             if isinstance(init, dict):
-                p = {name: np.asarray(init[name], float).reshape(-1)[i % np.size(init[name])]
-                     if np.ndim(init[name]) else float(init[name]) for name in model.param_names}
+                p = {name: float(np.asarray(value, float).reshape(-1)[i if np.size(value) > 1 else 0])
+                     for name, value in init.items()}
                 if model.delay and "tau" not in init:
                     p["tau"] = tau
             else:
@@ -1241,7 +1253,10 @@ def fit_oe(
         init: ``"arx"``: fit ARX (Table 1 entry ``init_entry``) to each run, then at each start
             delay fit the model's remaining parameters to the ARX frequency response
             (log-magnitude and phase, weighted by the input's power) as the start; or a dict
-            name -> value (scalar or ``[runs]``) of physical start values.
+            name -> value (scalar or ``[runs]``) of physical start values, every parameter of
+            the model; ``tau`` left out is taken from the start delays, given it replaces them
+            (every start then begins there: use ``starts=1``; ``start_delays`` is NaN for a
+            per-run tau).
         starts: number of start delays, spread geometrically over ``delay_range`` (s); all
             are fitted at once (a batch axis) and the lowest-cost start is kept per run.
         closed_loop: simulate the whole compensatory loop from ``runs.forcing`` and fit the

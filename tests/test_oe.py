@@ -238,3 +238,25 @@ def test_pade_phase_error_is_the_continuous_phase_of_python_controls_pade(order)
     np.testing.assert_allclose(_pade_phase_error_deg(order, at), np.interp(at, x, reference), rtol=1e-6, atol=1e-9)
     far = 1e4  # the phase there is within 1 deg of -order·180
     assert _pade_phase_error_deg(order, far) == pytest.approx(np.degrees(far) - order * 180.0, abs=1.0)
+
+
+def test_dict_start_without_tau_takes_the_start_delays():
+    # A physical start for every parameter but tau (the start delays then supply it); before,
+    # leaving tau out raised KeyError. Truth: K 2, wn 10, zeta 0.2, tau 0.15 s.
+    runs = synthetic.seed_loop()
+    fit = fit_oe(runs, model="crossover-nm", starts=2, init={"K": 1.9, "wn": 9.0, "zeta": 0.3})
+    assert fit.converged[0]
+    assert abs(fit.tau[0] - 0.15) < 2e-3
+    assert fit.params["wn"][0] == pytest.approx(10.0, rel=2e-2)
+
+
+@pytest.mark.parametrize("init, message", [
+    ({"K": 1.0, "wn": 6.0}, r"missing \['zeta'\]"),
+    ({"K": 1.0, "wn": 6.0, "zeta": 0.5, "Kp": 3.0}, r"not parameters of the model \['Kp'\]"),
+    ({"K": [1.0, 2.0, 3.0], "wn": 6.0, "zeta": 0.5}, r"init\['K'\] has 3 values.*one per run \(2\)"),
+    ({"K": -1.0, "wn": 6.0, "zeta": 0.5}, r"K must be > 0"),
+])
+def test_dict_start_errors_name_the_parameter(init, message):
+    runs = synthetic.seed_loop(n_runs=2)
+    with pytest.raises(ValueError, match=message):
+        fit_oe(runs, model="crossover-nm", init=init)
