@@ -14,8 +14,8 @@ from dataclasses import dataclass, field
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 import lineax as lx
+import numpy as np
 import optimistix as optx
 
 from pvid_jax import _noise, _uncertainty
