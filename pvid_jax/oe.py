@@ -23,7 +23,7 @@ from pvid_jax._linalg import cholesky_solve
 from pvid_jax._numerics import float64
 from pvid_jax.analysis import first_crossing
 from pvid_jax.delay import discretize, forced_response, free_response, pade_coefficients
-from pvid_jax.models import Model, get_model
+from pvid_jax.models import DELAY_SCALE, Model, get_model
 from pvid_jax.runs import DataError, Runs
 
 __all__ = ["FittedModel", "OEFit", "fit_oe"]
@@ -31,7 +31,7 @@ __all__ = ["FittedModel", "OEFit", "fit_oe"]
 _HOLDS = ("zoh", "foh", "cubic")
 _SOLVERS = ("lm", "optimistix-lm", "gauss-newton", "dogleg", "bfgs", "lbfgs", "adam")
 _SOLVER_RESULTS = tuple(optx.RESULTS._name_to_item)  # successful, max_steps_reached, ...
-_RESULT_NAMES = _SOLVER_RESULTS + ("delay_beyond_pade_range",)
+_RESULT_NAMES = _SOLVER_RESULTS + ("delay_beyond_pade_range", "delay_beyond_burn_in")
 
 DEFAULT_DELAY_RANGE = (0.03, 0.6)
 """s: the default span of the start delays (geometric spacing)."""
@@ -681,6 +681,17 @@ def _delay_represented(cfg: _Config, z):
     return np.reshape(~(error > PADE_PHASE_TOL_DEG), z.shape[:2])
 
 
+def _delay_within_burn_in(cfg: _Config, z, burn_in: float):
+    """``[runs, starts]`` bool: tau <= burn_in s, so that no fitted sample is predicted from
+    input before the record (which the simulation can only take as the first sample held)."""
+    if not cfg.model.delay:
+        return np.ones(z.shape[:2], bool)
+    t = cfg.model.param_names.index("tau")
+    assert cfg.model.transforms[t] == "delay", cfg.model.transforms[t]
+    tau = DELAY_SCALE * np.logaddexp(0.0, z[..., t])  # the "delay" transform, in NumPy
+    return ~(tau > burn_in)
+
+
 def _plant_at(plant, s, xp=np):
     """Yc(s) (1 without a plant) with the array module ``xp``: NumPy, or jax.numpy inside a trace."""
     if plant is None:
@@ -1071,10 +1082,12 @@ class OEFit:
         model: the fitted :class:`~pvid_jax.models.Model`; plant: Yc (num, den) or None.
         params: name -> ``[runs]`` physical values (s, rad/s, gains).
         tau: ``[runs]`` delay (s) (0 for a model without a delay).
-        converged: ``[runs]`` bool: the solver reported success, the cost is finite and, where
-            the delay is a Padé approximant, it represents a delay (:data:`PADE_PHASE_TOL_DEG`).
+        converged: ``[runs]`` bool: the solver reported success, the cost is finite, tau is
+            within the burn-in and, where the delay is a Padé approximant, it represents a
+            delay (:data:`PADE_PHASE_TOL_DEG`).
         result: ``[runs]`` solver result names (``"successful"``, ``"nonlinear_max_steps_reached"``,
-            ...), or ``"delay_beyond_pade_range"`` where no start's Padé delay is a delay.
+            ...), or where no start has a valid delay ``"delay_beyond_pade_range"`` /
+            ``"delay_beyond_burn_in"``.
         n_steps: ``[runs]`` solver steps of the kept start.
         cost: ``[runs]`` Σ r² of the (whitened, rms-scaled) residuals at the optimum.
         start_costs: ``[runs, starts]`` final cost of every start; start_converged ``[runs,
@@ -1286,6 +1299,8 @@ def fit_oe(
         delay_range: (low, high) s for the start delays.
         burn_in: seconds at the start of each run left out of the cost (its prediction
             depends on the input before the record); None: ``delay_range[1]`` + 3 samples.
+            A start whose tau ends above it is kept only if no start's is within it, and the
+            run is then flagged (``result`` ``"delay_beyond_burn_in"``: raise ``burn_in``).
         init_entry: Table 1 entry of the ARX start.
         cost_tol: ``"lm"`` stops a start when a step lowers the cost by less than ``cost_tol``
             times the residual variance (cost / number of residuals), or 10 steps by less than
@@ -1363,12 +1378,15 @@ def fit_oe(
             max_steps=int(max_steps), cost_tol=float(cost_tol), rtol=float(rtol), atol=float(atol))
     finite = np.isfinite(cost) & np.all(np.isfinite(z), axis=-1)
     represented = _delay_represented(cfg, z)
-    # the best start whose delay is a delay; the best of all where none is (then flagged)
-    usable = finite & (represented | ~np.any(finite & represented, axis=1, keepdims=True))
+    within = _delay_within_burn_in(cfg, z, burn_in_samples * runs.dt)
+    valid = represented & within
+    # the best start with a valid delay; the best of all where none has one (then flagged)
+    usable = finite & (valid | ~np.any(finite & valid, axis=1, keepdims=True))
     ranked = np.where(usable, cost, np.inf)
     best = np.argmin(ranked, axis=1)
     rows = np.arange(runs.n_runs)
     code = np.where(represented, code, _RESULT_NAMES.index("delay_beyond_pade_range"))
+    code = np.where(within, code, _RESULT_NAMES.index("delay_beyond_burn_in"))
     z_best = z[rows, best]
     cost_best = cost[rows, best]
     code_best = code[rows, best]

@@ -260,3 +260,15 @@ def test_dict_start_errors_name_the_parameter(init, message):
     runs = synthetic.seed_loop(n_runs=2)
     with pytest.raises(ValueError, match=message):
         fit_oe(runs, model="crossover-nm", init=init)
+
+
+@pytest.mark.parametrize("burn_in, flagged", [(0.5, True), (1.5, False)])
+def test_a_delay_longer_than_the_burn_in_is_flagged(burn_in, flagged):
+    # A true delay of 1.0 s: with a 0.5 s burn-in the first fitted samples respond to input from
+    # before the record, which the simulation can only take as the first sample held.
+    runs = _crossover_runs(2.0, 1.0, seeds=[1])
+    fit = fit_oe(runs, model="crossover", starts=2, delay_range=(0.3, 1.2), burn_in=burn_in)
+    assert bool(fit.converged[0]) is (not flagged)
+    assert (fit.result[0] == "delay_beyond_burn_in") is flagged
+    if not flagged:
+        assert fit.tau[0] == pytest.approx(1.0, abs=1e-3)
