@@ -198,14 +198,16 @@ def test_a_start_that_cannot_be_simulated_is_replaced_by_the_default_start(monke
 
 def test_starts_cut_off_at_max_steps_are_flagged():
     # With 10 steps the lowest-cost start of each run is still moving (measured: 15 of 16
-    # starts cut off): it is kept, and flagged; with 200 steps every start converges.
+    # starts cut off): it is kept, and flagged; with 200 steps every start converges (two go to
+    # aliases at tau 1.3-1.5 s, so the burn-in is raised above them: beyond it they would be
+    # flagged as delay_beyond_burn_in).
     runs = _crossover_runs(2.0, 0.2083, seeds=[1, 2])
     short = fit_oe(runs, model="crossover", starts=8, max_steps=10)
     best = np.argmin(short.start_costs, axis=1)
     np.testing.assert_array_equal(short.converged, short.start_converged[np.arange(2), best])
     assert not short.converged.any() and np.all(short.n_steps == 10)
     assert set(short.result) == {"nonlinear_max_steps_reached"}
-    assert fit_oe(runs, model="crossover", starts=8).start_converged.all()
+    assert fit_oe(runs, model="crossover", starts=8, burn_in=2.0).start_converged.all()
 
 
 @pytest.mark.parametrize("n", [3, 8, 10])
