@@ -77,11 +77,13 @@ MODEL_NAMES = ("crossover", "crossover-nm", "precision", "precision-k/s") + tupl
 _TRANSFORMS = ("positive", "real", "delay")
 
 
-def _forward(kind: str, z):
+def _forward(kind: str, z, xp=jnp):
+    """The transform ``kind`` of z with the array module ``xp`` (jax.numpy, or NumPy outside a
+    trace); softplus is written as logaddexp(z, 0), which is how jax.nn.softplus computes it."""
     if kind == "positive":
-        return jnp.exp(z)
+        return xp.exp(z)
     if kind == "delay":
-        return DELAY_SCALE * jax.nn.softplus(z)
+        return DELAY_SCALE * xp.logaddexp(z, 0.0)
     return z
 
 

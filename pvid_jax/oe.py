@@ -23,7 +23,7 @@ from pvid_jax._linalg import cholesky_solve
 from pvid_jax._numerics import float64
 from pvid_jax.analysis import first_crossing
 from pvid_jax.delay import discretize, forced_response, free_response, pade_coefficients
-from pvid_jax.models import DELAY_SCALE, Model, get_model
+from pvid_jax.models import Model, _forward, get_model
 from pvid_jax.runs import DataError, Runs
 
 __all__ = ["FittedModel", "OEFit", "fit_oe"]
@@ -687,8 +687,7 @@ def _delay_within_burn_in(cfg: _Config, z, burn_in: float):
     if not cfg.model.delay:
         return np.ones(z.shape[:2], bool)
     t = cfg.model.param_names.index("tau")
-    assert cfg.model.transforms[t] == "delay", cfg.model.transforms[t]
-    tau = DELAY_SCALE * np.logaddexp(0.0, z[..., t])  # the "delay" transform, in NumPy
+    tau = _forward(cfg.model.transforms[t], z[..., t], np)
     return ~(tau > burn_in)
 
 
