@@ -347,12 +347,21 @@ def _normal_equations(linearize, z):
     return _cost_of(r), J.T @ J, J.T @ r
 
 
-def _lm_step(normal, trial_normal, z, lam, ftol, xtol, atol):
+def _damped(H, lam):
+    """JᵀJ + lam·diag(JᵀJ) (Marquardt's scaling, with a floor) and the scale diag(JᵀJ)."""
+    eye = jnp.eye(H.shape[0], dtype=H.dtype)
+    scale = jnp.diag(H) + 1e-12 * jnp.max(jnp.diag(H)) + 1e-300
+    return H + lam * jnp.diag(scale) + 1e-14 * jnp.max(scale) * eye, scale
+
+
+def _lm_step(normal, trial_normal, z, lam, ftol, xtol, atol, planned=None):
     """One Levenberg-Marquardt iteration from z with damping lam.
 
-    ``normal`` = (cost, JᵀJ, Jᵀr) at z; ``trial_normal(trial)`` gives them at the trial point,
-    so that an accepted step carries its Jacobian into the next iteration: one linearisation
-    per iteration. Returns (z, normal, lam, done) after it.
+    ``normal`` = (cost, JᵀJ, Jᵀr) at z; ``trial_normal(trial)`` gives them at the trial point
+    (and anything after them, returned as ``aux``), so that an accepted step carries its
+    Jacobian into the next iteration: one linearisation per iteration. ``planned`` = (step,
+    use): a step that replaces the plain one where ``use`` (:func:`_geodesic_step`). Returns
+    (z, normal, lam, done, accept, aux) after it.
 
     Marquardt's scaling (damping lam·diag(JᵀJ)), lam divided by 3 on an accepted step and
     multiplied by 4 on a rejected one. Done when an accepted step lowers the cost by less than
@@ -362,11 +371,11 @@ def _lm_step(normal, trial_normal, z, lam, ftol, xtol, atol):
     crawling to the step limit; it is reported by the correlation report.
     """
     cost, H, g = normal
-    eye = jnp.eye(z.shape[0], dtype=z.dtype)
-    scale = jnp.diag(H) + 1e-12 * jnp.max(jnp.diag(H)) + 1e-300
-    step = -cholesky_solve(H + lam * jnp.diag(scale) + 1e-14 * jnp.max(scale) * eye, g)
+    step = -cholesky_solve(_damped(H, lam)[0], g)
+    if planned is not None:
+        step = jnp.where(planned[1], planned[0], step)
     trial = z + step
-    trial_cost, trial_H, trial_g = trial_normal(trial)
+    trial_cost, trial_H, trial_g, *aux = trial_normal(trial)
     accept = trial_cost < cost
     decrease = (cost - trial_cost) / jnp.maximum(cost, 1e-300)
     tiny_step = jnp.max(jnp.abs(step)) <= xtol * (1.0 + jnp.max(jnp.abs(z)))
@@ -374,7 +383,35 @@ def _lm_step(normal, trial_normal, z, lam, ftol, xtol, atol):
     z = jnp.where(accept, trial, z)
     normal = jax.tree.map(lambda new, old: jnp.where(accept, new, old), (trial_cost, trial_H, trial_g), normal)
     lam = jnp.clip(jnp.where(accept, lam / 3.0, lam * 4.0), 1e-12, 1e12)
-    return z, normal, lam, done
+    return z, normal, lam, done, accept, aux
+
+
+GEODESIC_ALPHA = 0.75
+"""Largest |acceleration| / |velocity| (scaled norms) for which :func:`_geodesic_step` keeps
+its acceleration (Transtrum & Sethna's value)."""
+
+
+def _geodesic_step(normal, J, lam, last_step, last_curvature):
+    """The Levenberg-Marquardt step with geodesic acceleration (Transtrum & Sethna 2012), its
+    curvature taken from the step that led here.
+
+    The plain step v follows the residual's tangent plane; the acceleration a = -(JᵀJ +
+    lam·D)⁻¹ Jᵀ r_vv corrects it for the second directional derivative r_vv of the residual,
+    so that v + a/2 follows a curved valley instead of zig-zagging across it. Instead of an
+    extra residual evaluation, r_vv comes from the last step s, taken from z - s to z:
+    ``last_curvature`` r_ss = 2 (r(z - s) - r(z) + J s), exact for a quadratic residual,
+    scaled to v by its component along s (r_vv ≈ alpha² r_ss, v = alpha s + ...): in a valley
+    successive steps point alike. Where |a| > GEODESIC_ALPHA·|v| the plain step is taken.
+    ``normal`` and J at z.
+    """
+    cost, H, g = normal
+    damped, scale = _damped(H, lam)
+    v = -cholesky_solve(damped, g)
+    alpha = jnp.sum(scale * v * last_step) / jnp.maximum(jnp.sum(scale * last_step**2), 1e-300)
+    a = -cholesky_solve(damped, J.T @ (alpha**2 * last_curvature))
+    d = jnp.sqrt(scale)
+    ratio = jnp.linalg.norm(d * a) / jnp.maximum(jnp.linalg.norm(d * v), 1e-300)
+    return jnp.where(jnp.isfinite(ratio) & (ratio <= GEODESIC_ALPHA), v + 0.5 * a, v)
 
 
 LM_START_DAMPING = 1e-3
@@ -386,7 +423,7 @@ def _levenberg_marquardt(residual, z0, max_steps, rtol, atol):
 
     def body(state):
         z, values, lam, _, steps = state
-        return (*_lm_step(values, normal, z, lam, rtol, rtol, atol), steps + 1)
+        return (*_lm_step(values, normal, z, lam, rtol, rtol, atol)[:4], steps + 1)
 
     def cond(state):
         return ~state[3] & (state[4] < max_steps) & jnp.isfinite(state[1][0])
@@ -429,6 +466,15 @@ def _lm_pool(z0, fallback, data, *, cfg, max_steps, cost_tol, rtol, atol):
     fallback and started afresh; if that fails too, the lane stops (infinite cost, not
     converged).
 
+    Without a noise model a lane's step after an accepted one is geodesically accelerated
+    (:func:`_geodesic_step`; no extra simulation). Measured on the noise-free campaigns
+    (``campaign(seed=0, 1, 2, remnant=False, gusts=False)``, plain output error): lane steps
+    30 203 / 29 501 / 31 971 -> 19 193 / 19 530 / 19 751, lanes at the 200-step limit
+    27 / 22 / 37 -> 2 / 0 / 1, every run's cost the same (to 1e-14 of the total);
+    the starts that slide down the mode-removal valley follow its curve. With the default noise
+    model it saved no steps on the default campaign (17 011 against 16 725), so there the steps
+    are plain.
+
     z0, fallback ``[runs, starts, P]``, data leaves ``[runs, ...]`` -> z, cost, code, steps per
     run and start.
     """
@@ -438,20 +484,33 @@ def _lm_pool(z0, fallback, data, *, cfg, max_steps, cost_tol, rtol, atol):
     lane_z0 = jnp.reshape(z0, (lanes, P))
     lane_fallback = jnp.reshape(fallback, (lanes, P))
     lane_ftol = jnp.repeat(cost_tol / (cfg.channels * jnp.sum(data["weight"], axis=-1)), starts)
+    geodesic = cfg.noise[0] == "none"
 
-    def step(z, normal, lam, fresh, lane):
+    def step(z, normal, lam, fresh, lane, plan, plan_ok, r_here):
         run_data = jax.tree.map(lambda v: v[lane // starts], data)
-        at = functools.partial(_normal_equations, lambda x: _linearize(x, run_data, cfg))
-        # a fresh slot evaluates its start instead (taken as accepted from an infinite cost)
+
+        def at(x):
+            r, J = _linearize(x, run_data, cfg)
+            return _cost_of(r), J.T @ J, J.T @ r, r, J
+
+        # a fresh slot evaluates its start instead (step 0, taken as accepted from an infinite cost)
         normal = (jnp.where(fresh, jnp.inf, normal[0]),) + normal[1:]
-        moved = _lm_step(normal, lambda trial: at(jnp.where(fresh, z, trial)), z, lam, lane_ftol[lane], rtol, atol)
+        planned = (jnp.where(fresh, 0.0, plan), fresh | plan_ok)
+        *moved, accept, (r, J) = _lm_step(normal, at, z, lam, lane_ftol[lane], rtol, atol, planned=planned)
         start = (z, moved[1], lam, jnp.asarray(False))
-        return jax.tree.map(lambda a, b: jnp.where(fresh, a, b), start, moved)
+        last = z
+        z, normal, lam, done = jax.tree.map(lambda a, b: jnp.where(fresh, a, b), start, tuple(moved))
+        if not geodesic:
+            return z, normal, lam, done, plan, jnp.asarray(False), r_here
+        # after an accepted step r and J are at the new z; r_here was at the last one
+        s = z - last
+        plan = _geodesic_step(normal, J, lam, s, 2.0 * (r_here - r + J @ s))
+        return z, normal, lam, done, plan, accept & ~fresh, jnp.where(accept | fresh, r, r_here)
 
     def body(state):
-        slot_lane, z, normal, lam, fresh, steps, reference, retried, waiting, out = state
+        slot_lane, z, normal, lam, fresh, steps, reference, retried, waiting, plan, plan_ok, r_here, out = state
         lane = jnp.minimum(slot_lane, lanes - 1)
-        z, normal, lam, done = jax.vmap(step)(z, normal, lam, fresh, lane)
+        z, normal, lam, done, plan, plan_ok, r_here = jax.vmap(step)(z, normal, lam, fresh, lane, plan, plan_ok, r_here)
         cost = normal[0]
         steps = jnp.where(fresh, steps, steps + 1)
         window = ~fresh & (steps % STALL_WINDOW == 0)
@@ -469,7 +528,7 @@ def _lm_pool(z0, fallback, data, *, cfg, max_steps, cost_tol, rtol, atol):
         lam = jnp.where(fresh, LM_START_DAMPING, lam)
         steps = jnp.where(fresh, 0, steps)
         retried = jnp.where(stops, False, retried | retry)
-        return refill, z, normal, lam, fresh, steps, reference, retried, waiting + jnp.sum(stops), out
+        return refill, z, normal, lam, fresh, steps, reference, retried, waiting + jnp.sum(stops), plan, plan_ok, r_here, out
 
     def cond(state):
         return jnp.any(state[0] < lanes)
@@ -478,9 +537,11 @@ def _lm_pool(z0, fallback, data, *, cfg, max_steps, cost_tol, rtol, atol):
            jnp.zeros(lanes, jnp.int32))
     normal = (jnp.full(slots, jnp.inf, lane_z0.dtype), jnp.zeros((slots, P, P), lane_z0.dtype),
               jnp.zeros((slots, P), lane_z0.dtype))
+    M = jax.eval_shape(lambda x, d: _residual(x, d, cfg), lane_z0[0], jax.tree.map(lambda v: v[0], data)).shape[0]
     init = (jnp.arange(slots), lane_z0[:slots], normal, jnp.full(slots, LM_START_DAMPING, lane_z0.dtype),
             jnp.ones(slots, bool), jnp.zeros(slots, jnp.int32), jnp.full(slots, jnp.inf, lane_z0.dtype),
-            jnp.zeros(slots, bool), jnp.asarray(slots), out)
+            jnp.zeros(slots, bool), jnp.asarray(slots), jnp.zeros((slots, P), lane_z0.dtype), jnp.zeros(slots, bool),
+            jnp.zeros((slots, M), lane_z0.dtype), out)
     out = jax.lax.while_loop(cond, body, init)[-1]
     return tuple(jnp.reshape(v, (runs, starts) + v.shape[1:]) for v in out)
 
@@ -1283,9 +1344,10 @@ def fit_oe(
             are for Yp·Yc.
         forcing_enters: with ``closed_loop`` and a plant: ``"error"`` (e = f - y) or
             ``"plant-input"`` (y = Yc (u + f), e = -y: a disturbance at the plant input).
-        solver: ``"lm"`` (this library's batched Levenberg-Marquardt, default),
-            ``"optimistix-lm"``, ``"gauss-newton"``, ``"dogleg"`` (optimistix; the last two with
-            an SVD linear solve), or minimisers of the sum of squares: ``"bfgs"``, ``"lbfgs"``,
+        solver: ``"lm"`` (this library's batched Levenberg-Marquardt, default; with
+            ``noise_model=None`` its steps are geodesically accelerated), ``"optimistix-lm"``,
+            ``"gauss-newton"``, ``"dogleg"`` (optimistix; the last two with an SVD linear
+            solve), or minimisers of the sum of squares: ``"bfgs"``, ``"lbfgs"``,
             ``"adam"`` (optax). Each runs per lane, not pooled. Measured on the seed loop, 2
             starts: noise-free, all but ``"adam"`` (200 steps, flagged) reach tau = 0.1502 s,
             ``"optimistix-lm"`` without meeting its step tolerance (flagged: the noise

@@ -129,6 +129,56 @@ def test_fractional_delay_recovered_and_batch_equals_single():
     np.testing.assert_allclose(alone.params["wc"][0], batch.params["wc"][1], rtol=1e-9)
 
 
+def test_geodesic_step_is_exact_for_a_quadratic_residual():
+    # r(z) = A z + b + ½ (zᵀ B_i z)_i has second directional derivative (vᵀ B_i v)_i. The
+    # accelerated step is v + a/2, a = -(JᵀJ + lam·D)⁻¹ Jᵀ (vᵀ B_i v)_i (Transtrum & Sethna),
+    # built here in NumPy. _geodesic_step takes the curvature from the last step s: exact
+    # when s is along v; a last step orthogonal to v (in the scaled metric) gives the plain step.
+    import jax
+
+    from pvid_jax.oe import _geodesic_step
+
+    rng = np.random.default_rng(0)
+    m, p, lam = 7, 3, 1e-2
+    A, b, z = rng.standard_normal((m, p)), rng.standard_normal(m), rng.standard_normal(p)
+    B = 0.3 * rng.standard_normal((m, p, p))
+    B = B + np.swapaxes(B, 1, 2)
+    residual = lambda x: A @ x + b + 0.5 * np.einsum("ipq,p,q->i", B, x, x)
+    J = A + np.einsum("ipq,q->ip", B, z)
+    r = residual(z)
+    H, g = J.T @ J, J.T @ r
+    scale = np.diag(H) + 1e-12 * np.max(np.diag(H)) + 1e-300
+    damped = H + lam * np.diag(scale) + 1e-14 * np.max(scale) * np.eye(p)
+    v = -np.linalg.solve(damped, g)
+    a = -np.linalg.solve(damped, J.T @ np.einsum("ipq,p,q->i", B, v, v))
+    ratio = np.linalg.norm(np.sqrt(scale) * a) / np.linalg.norm(np.sqrt(scale) * v)
+    assert 0.05 < ratio < 0.75  # accepted, and large enough to matter
+
+    def step(last_step):
+        curvature = 2.0 * (residual(z - last_step) - r + J @ last_step)
+        with jax.enable_x64(True):
+            return np.asarray(_geodesic_step((float(r @ r), H, g), J, lam, last_step, curvature))
+
+    np.testing.assert_allclose(step(-0.6 * v), v + 0.5 * a, rtol=1e-8)
+    across = rng.standard_normal(p)
+    across -= v * np.sum(scale * v * across) / np.sum(scale * v * v)
+    np.testing.assert_allclose(step(across), v, rtol=1e-8)
+
+
+def test_plain_output_error_alone_equals_in_a_batch():
+    # Plain output error (noise_model=None) takes geodesic-accelerated steps; each lane's steps
+    # must still be its own: run 1 alone and among three agree, at the truth.
+    runs = _crossover_runs(2.0, 0.2083, seeds=[1, 2, 3])
+    batch = fit_oe(runs, model="crossover", starts=2, noise_model=None)
+    alone = fit_oe(runs.select([1]), model="crossover", starts=2, noise_model=None)
+    assert np.all(batch.converged) and alone.converged[0]
+    np.testing.assert_allclose(batch.tau, 0.2083, atol=1e-4)
+    np.testing.assert_allclose(batch.params["wc"], 2.0, rtol=1e-4)
+    np.testing.assert_allclose(alone.tau[0], batch.tau[1], rtol=1e-9)
+    np.testing.assert_allclose(alone.params["wc"][0], batch.params["wc"][1], rtol=1e-9)
+    assert alone.n_steps[0] == batch.n_steps[1]
+
+
 def test_noise_polynomials_recover_a_known_arma_output_noise():
     # Open loop (the input does not see the noise), so the noise model is identifiable alone:
     # ARMA(1,1) noise made by scipy's lfilter, H(q) = (1 + 0.5 q^-1)/(1 - 0.8 q^-1), on 4 runs.
