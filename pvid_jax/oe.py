@@ -470,10 +470,10 @@ def _lm_pool(z0, fallback, data, *, cfg, max_steps, cost_tol, rtol, atol):
     (:func:`_geodesic_step`; no extra simulation). Measured on the noise-free campaigns
     (``campaign(seed=0, 1, 2, remnant=False, gusts=False)``, plain output error): lane steps
     30 203 / 29 501 / 31 971 -> 19 193 / 19 530 / 19 751, lanes at the 200-step limit
-    27 / 22 / 37 -> 2 / 0 / 1, every run's cost the same (to 1e-14 of the total);
-    the starts that slide down the mode-removal valley follow its curve. With the default noise
-    model it saved no steps on the default campaign (17 011 against 16 725), so there the steps
-    are plain.
+    27 / 22 / 37 -> 2 / 0 / 1, the same minima (seed 1: every run's cost to 1e-10 relative,
+    crossover to 1e-11, tau to 2e-9 s); the starts that slide down the mode-removal valley
+    follow its curve. With the default noise model it saved no
+    steps on the default campaign (17 011 against 16 725), so there the steps are plain.
 
     z0, fallback ``[runs, starts, P]``, data leaves ``[runs, ...]`` -> z, cost, code, steps per
     run and start.
