@@ -342,9 +342,10 @@ def _forward_mode(f, z, tangent_axes, has_aux=False):
 
 
 def _normal_equations(linearize, z):
-    """(cost, JᵀJ, Jᵀr) at z from ``linearize(z)`` = (residual, Jacobian)."""
+    """(cost, JᵀJ, Jᵀr, r, J) at z from ``linearize(z)`` = (residual, Jacobian); r and J go
+    on as :func:`_lm_step`'s ``aux``."""
     r, J = linearize(z)
-    return _cost_of(r), J.T @ J, J.T @ r
+    return _cost_of(r), J.T @ J, J.T @ r, r, J
 
 
 def _damped(H, lam):
@@ -428,7 +429,7 @@ def _levenberg_marquardt(residual, z0, max_steps, rtol, atol):
     def cond(state):
         return ~state[3] & (state[4] < max_steps) & jnp.isfinite(state[1][0])
 
-    init = (z0, normal(z0), jnp.asarray(LM_START_DAMPING, z0.dtype), jnp.asarray(False), jnp.asarray(0))
+    init = (z0, normal(z0)[:3], jnp.asarray(LM_START_DAMPING, z0.dtype), jnp.asarray(False), jnp.asarray(0))
     z, values, _, done, steps = jax.lax.while_loop(cond, body, init)
     return z, values[0], _lm_code(done), steps
 
@@ -488,11 +489,7 @@ def _lm_pool(z0, fallback, data, *, cfg, max_steps, cost_tol, rtol, atol):
 
     def step(z, normal, lam, fresh, lane, plan, plan_ok, r_here):
         run_data = jax.tree.map(lambda v: v[lane // starts], data)
-
-        def at(x):
-            r, J = _linearize(x, run_data, cfg)
-            return _cost_of(r), J.T @ J, J.T @ r, r, J
-
+        at = functools.partial(_normal_equations, lambda x: _linearize(x, run_data, cfg))
         # a fresh slot evaluates its start instead (step 0, taken as accepted from an infinite cost)
         normal = (jnp.where(fresh, jnp.inf, normal[0]),) + normal[1:]
         planned = (jnp.where(fresh, 0.0, plan), fresh | plan_ok)
@@ -537,11 +534,11 @@ def _lm_pool(z0, fallback, data, *, cfg, max_steps, cost_tol, rtol, atol):
            jnp.zeros(lanes, jnp.int32))
     normal = (jnp.full(slots, jnp.inf, lane_z0.dtype), jnp.zeros((slots, P, P), lane_z0.dtype),
               jnp.zeros((slots, P), lane_z0.dtype))
-    M = jax.eval_shape(lambda x, d: _residual(x, d, cfg), lane_z0[0], jax.tree.map(lambda v: v[0], data)).shape[0]
+    residuals = cfg.channels * data["weight"].shape[-1]
     init = (jnp.arange(slots), lane_z0[:slots], normal, jnp.full(slots, LM_START_DAMPING, lane_z0.dtype),
             jnp.ones(slots, bool), jnp.zeros(slots, jnp.int32), jnp.full(slots, jnp.inf, lane_z0.dtype),
             jnp.zeros(slots, bool), jnp.asarray(slots), jnp.zeros((slots, P), lane_z0.dtype), jnp.zeros(slots, bool),
-            jnp.zeros((slots, M), lane_z0.dtype), out)
+            jnp.zeros((slots, residuals), lane_z0.dtype), out)
     out = jax.lax.while_loop(cond, body, init)[-1]
     return tuple(jnp.reshape(v, (runs, starts) + v.shape[1:]) for v in out)
 
