@@ -1,4 +1,5 @@
-"""Small dense linear algebra in plain XLA operations (no LAPACK custom calls).
+"""Small dense linear algebra and linear recurrences in plain XLA operations (no LAPACK or
+FFT custom calls).
 
 Why: inside the batched solver loops, jaxlib 0.10's CPU custom calls (the batched triangular
 solve behind ``jnp.linalg.solve`` and ``jax.scipy.linalg.expm``, and the FFT) fan their batch
@@ -59,3 +60,64 @@ def expm(M):
         return jnp.where(i < squarings, E @ E, E)
 
     return jax.lax.fori_loop(0, _MAX_SQUARINGS, square, E)
+
+
+# ---------------------------------------------------------------------------------------------
+# linear recurrences without an N-step loop
+# ---------------------------------------------------------------------------------------------
+
+BLOCK = 32
+"""Samples per block of :func:`blocked_recurrence`."""
+
+
+def matrix_power(Phi, k: int):
+    """Φ^k for a static k >= 1 by repeated squaring."""
+    result, power = None, Phi
+    while k:
+        if k & 1:
+            result = power if result is None else result @ power
+        k >>= 1
+        if k:
+            power = power @ power
+    return result
+
+
+def by_doubling(first, Phi, count: int):
+    """``[count, ...]``: row k = first · Φ^k (rows k + 2^m = rows k · Φ^{2^m}; ~log2(count) products)."""
+    rows, power = first, Phi
+    while rows.shape[0] < count:
+        rows = jnp.concatenate([rows, rows @ power], axis=0)
+        power = power @ power
+    return rows[:count]
+
+
+def blocked_recurrence(Phi, head, drive, x0=None):
+    """C x_k, k = 0..N-1, for x_{k+1} = Φ x_k + w_k from x_0 = x0 (zero if None), in blocks
+    of L = ``head.shape[0]`` (normally :data:`BLOCK`) samples. ``head``: rows C Φ^k, k < L
+    (:func:`by_doubling`); ``drive`` ``[N, n]``: the w_k. ``[N]``.
+
+    Inside a block, C x_{b+k} = C Φ^k x_b + Σ_{i<k} C Φ^{k-1-i} w_{b+i}: a small lower-
+    triangular product with ``head``. The block-start states x_b follow x_{b+L} = Φ^L x_b +
+    Σ_i Φ^{L-1-i} w_{b+i}, a scan of N/L steps. Dense matrix products only: no FFT (XLA's
+    CPU FFT can deadlock its thread pool when batched in a loop, jaxlib 0.10) and no N-step
+    sequential loop, which is slow on a CPU, with forward-mode tangents especially.
+    """
+    n_samples, n = drive.shape
+    length = head.shape[0]
+    blocks = -(-n_samples // length)
+    padded = jnp.concatenate([drive, jnp.zeros((blocks * length - n_samples, n), drive.dtype)])
+    w = padded.reshape(blocks, length, n)
+    k = jnp.arange(length)
+    gap = k[:, None] - 1 - k[None, :]  # k - 1 - i
+    within = jnp.where((gap >= 0)[:, :, None], head[jnp.clip(gap, 0, length - 1)], 0.0)  # [L, L, n]
+    powers = by_doubling(jnp.eye(n, dtype=Phi.dtype)[None], Phi, length)  # Φ^k, k = 0..L-1
+    block_power = powers[-1] @ Phi
+    carried = jnp.einsum("iab,rib->ra", powers[::-1], w)  # [blocks, n]
+
+    def step(x, g):
+        return block_power @ x + g, x
+
+    x0 = jnp.zeros(n, drive.dtype) if x0 is None else x0
+    _, starts = jax.lax.scan(step, x0, carried)  # x at each block start
+    out = jnp.einsum("kn,rn->rk", head, starts) + jnp.einsum("kin,rin->rk", within, w)
+    return out.reshape(-1)[:n_samples]

@@ -66,7 +66,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pvid_jax._linalg import expm
+from pvid_jax._linalg import BLOCK, blocked_recurrence, by_doubling, expm, matrix_power
 
 __all__ = [
     "METHODS",
@@ -307,7 +307,7 @@ def forced_response(disc: DelayedDiscrete, u, *, propagation: str = "scan", free
     The driving terms w_k = Σ_j Γ_j u_{k-lag-j} are one gather and one matrix product;
     only x_{k+1} = Φ x_k + w_k is a recursion. ``propagation``: ``"scan"`` (lax.scan),
     ``"associative"`` (lax.associative_scan over the affine maps), ``"blocked"`` (blocks of
-    :data:`BLOCK` samples: dense products inside a block, a short scan across blocks; the
+    :data:`~pvid_jax._linalg.BLOCK` samples: dense products inside a block, a short scan across blocks; the
     fastest here, and what :func:`~pvid_jax.oe.fit_oe` uses) or ``"fft"`` (the impulse
     response C Φ^k Γ_j convolved with the shifted input by FFT). All agree to about 1e-12.
 
@@ -323,8 +323,8 @@ def forced_response(disc: DelayedDiscrete, u, *, propagation: str = "scan", free
     shifted = _shifted_inputs(disc, u)
     n_samples = u.shape[0]
     if propagation == "blocked":
-        free = free_response(disc, n_samples) if free is None else free
-        return _blocked_state_part(disc.Phi, free, shifted @ disc.Gamma) + shifted @ disc.D_taps
+        head = _head(disc, n_samples) if free is None else free[:BLOCK]
+        return blocked_recurrence(disc.Phi, head, shifted @ disc.Gamma) + shifted @ disc.D_taps
     if propagation == "fft":
         # C x_k = Σ_{i<k} C Φ^{k-1-i} w_i: a causal convolution, lagged by one sample.
         free = free_response(disc, n_samples) if free is None else free
@@ -340,37 +340,9 @@ def forced_response(disc: DelayedDiscrete, u, *, propagation: str = "scan", free
     return states @ disc.C + shifted @ disc.D_taps
 
 
-BLOCK = 32
-"""Samples per block of the ``"blocked"`` propagation."""
-
-
-def _blocked_state_part(Phi, free, drive):
-    """C x_k for x_{k+1} = Φ x_k + w_k, x_0 = 0, in blocks of :data:`BLOCK` samples. ``[N]``.
-
-    Inside a block, C x_{b+k} = C Φ^k x_b + Σ_{i<k} C Φ^{k-1-i} w_{b+i}: a small lower-
-    triangular product with the first rows of ``free`` (rows C Φ^k). The block-start states
-    x_b follow x_{b+L} = Φ^L x_b + Σ_i Φ^{L-1-i} w_{b+i}, a scan of N/L steps. Dense matrix
-    products only: no FFT (XLA's CPU FFT can deadlock its thread pool when batched in a
-    loop, jaxlib 0.10) and no N-step sequential loop.
-    """
-    n_samples, n = drive.shape
-    length = min(BLOCK, n_samples)
-    blocks = -(-n_samples // length)
-    padded = jnp.concatenate([drive, jnp.zeros((blocks * length - n_samples, n), drive.dtype)])
-    w = padded.reshape(blocks, length, n)
-    k = jnp.arange(length)
-    gap = k[:, None] - 1 - k[None, :]  # k - 1 - i
-    within = jnp.where((gap >= 0)[:, :, None], free[jnp.clip(gap, 0, length - 1)], 0.0)  # [L, L, n]
-    powers = _by_doubling(jnp.eye(n, dtype=Phi.dtype)[None], Phi, length)  # Φ^k, k = 0..L-1
-    block_power = powers[-1] @ Phi
-    carried = jnp.einsum("iab,rib->ra", powers[::-1], w)  # [blocks, n]
-
-    def step(x, g):
-        return block_power @ x + g, x
-
-    _, starts = jax.lax.scan(step, jnp.zeros(n, drive.dtype), carried)  # x at each block start
-    out = jnp.einsum("kn,rn->rk", free[:length], starts) + jnp.einsum("kin,rin->rk", within, w)
-    return out.reshape(-1)[:n_samples]
+def _head(disc: DelayedDiscrete, n_samples: int):
+    """Rows C Φ^k, k < min(BLOCK, n_samples), by doubling."""
+    return by_doubling(disc.C[None, :], disc.Phi, min(BLOCK, int(n_samples)))
 
 
 def free_response(disc: DelayedDiscrete, n_samples: int):
@@ -378,39 +350,18 @@ def free_response(disc: DelayedDiscrete, n_samples: int):
 
     y = forced_response(disc, u) + free_response(disc, N) @ x0, so an initial state (and an
     output bias, a column of ones) can be solved for linearly (variable projection).
-    ``n_samples`` is static. The first :data:`BLOCK` rows by doubling (rows k + 2^m = rows
+    ``n_samples`` is static. The first :data:`~pvid_jax._linalg.BLOCK` rows by doubling (rows k + 2^m = rows
     k · Φ^{2^m}), then every block at once from them and the powers Φ^{b·BLOCK}: no
     sequential loop, and under forward mode about half the cost of doubling over all N rows
     (which concatenates ~log2(N) ever larger pieces).
     """
     n_samples = int(n_samples)
-    length = min(BLOCK, n_samples)
+    head = _head(disc, n_samples)
+    length = head.shape[0]
     blocks = -(-n_samples // length)
-    head = _by_doubling(disc.C[None, :], disc.Phi, length)  # C Φ^j, j < length
-    stride = _matrix_power(disc.Phi, length)
-    starts = _by_doubling(jnp.eye(disc.Phi.shape[0], dtype=disc.Phi.dtype)[None], stride, blocks)  # Φ^{b·length}
+    stride = matrix_power(disc.Phi, length)
+    starts = by_doubling(jnp.eye(disc.Phi.shape[0], dtype=disc.Phi.dtype)[None], stride, blocks)  # Φ^{b·length}
     return jnp.einsum("jn,bnm->bjm", head, starts).reshape(blocks * length, -1)[:n_samples]
-
-
-def _matrix_power(Phi, k: int):
-    """Φ^k for a static k >= 1 by repeated squaring."""
-    result, power = None, Phi
-    while k:
-        if k & 1:
-            result = power if result is None else result @ power
-        k >>= 1
-        if k:
-            power = power @ power
-    return result
-
-
-def _by_doubling(first, Phi, count: int):
-    """``[count, ...]``: row k = first · Φ^k (rows k + 2^m = rows k · Φ^{2^m}; ~log2(count) products)."""
-    rows, power = first, Phi
-    while rows.shape[0] < count:
-        rows = jnp.concatenate([rows, rows @ power], axis=0)
-        power = power @ power
-    return rows[:count]
 
 
 def simulate(disc: DelayedDiscrete, u, x0, *, propagation: str = "scan"):
@@ -423,7 +374,8 @@ def simulate(disc: DelayedDiscrete, u, x0, *, propagation: str = "scan"):
         disc: from :func:`discretize`.
         u: ``[samples]`` input samples at k·dt.
         x0: ``[n]`` state at t = 0.
-        propagation: ``"scan"`` (default) or ``"associative"``.
+        propagation: ``"scan"`` (default), ``"associative"`` or ``"blocked"`` (see
+            :func:`forced_response`).
 
     Returns:
         ``[samples]`` output.
@@ -436,6 +388,8 @@ def simulate(disc: DelayedDiscrete, u, x0, *, propagation: str = "scan"):
         raise ValueError(f"x0 must have shape {disc.C.shape}; got {x0.shape}")
     shifted = _shifted_inputs(disc, u)
     drive = shifted @ disc.Gamma
+    if propagation == "blocked":
+        return blocked_recurrence(disc.Phi, _head(disc, u.shape[0]), drive, x0) + shifted @ disc.D_taps
     states = _propagate(disc.Phi, drive, x0, propagation)
     return states @ disc.C + shifted @ disc.D_taps
 

@@ -86,7 +86,7 @@ def _relative_error(y, reference):
     return np.max(np.abs(y - reference)) / np.max(np.abs(reference))
 
 
-@pytest.mark.parametrize("propagation", ["scan", "associative"])
+@pytest.mark.parametrize("propagation", ["scan", "associative", "blocked"])
 @pytest.mark.parametrize("whole_samples", [0, 2, 5])
 @pytest.mark.parametrize("method", ["zoh", "foh"])
 @pytest.mark.parametrize("name", list(MODELS))

@@ -165,6 +165,47 @@ def test_geodesic_step_is_exact_for_a_quadratic_residual():
     np.testing.assert_allclose(step(across), v, rtol=1e-8)
 
 
+@pytest.mark.parametrize("setting", ["plain", "arma:1,1", "pade:3", "closed-loop plant"])
+def test_solver_gradient_equals_finite_differences_of_the_projected_cost(setting):
+    # Variable projection: with x0 and the bias solved for, the gradient of Σr² is 2 Jᵀr for
+    # Kaufman's Jacobian. The solver differentiates one simulation from the fitted x0 per
+    # channel; the reference is central differences of the cost of _residual, which solves
+    # for x0 and the bias itself. "closed-loop plant": two channels (pilot output and error).
+    import jax
+    import jax.numpy as jnp
+
+    from pvid_jax import oe
+    from pvid_jax.models import rational_model
+
+    with_plant = setting == "closed-loop plant"
+    runs = synthetic.seed_loop(noise="white", seed=2, output="pilot" if with_plant else "vehicle")
+    model = (rational_model(0, 2) if with_plant else get_model("crossover-nm")).sampled_at(runs.dt)
+    cfg = oe._Config(model=model, hold="cubic", pade_order=3 if setting == "pade:3" else 0,
+                     noise=oe._noise.parse_noise_model("arma:1,1" if setting == "arma:1,1" else None),
+                     closed_loop=with_plant, forcing_enters="error",
+                     plant=((1.0,), (1.0, 0.0)) if with_plant else None,
+                     loop_pade_order=oe.LOOP_PADE_ORDER, dt=runs.dt, ridge=1e-9)
+    data = {k: v[0] for k, v in oe._prepare_data(runs, cfg, 12).items()}
+    start = dict(zip(model.param_names, (1.7, 9.0, 0.3, 0.17)))
+    with jax.enable_x64(True):
+        z = np.r_[model.to_unconstrained(start), np.full(cfg.n_params - cfg.n_model, 0.2)]
+        r, J = (np.asarray(v) for v in jax.jit(lambda x: oe._linearize(x, data, cfg))(z))
+        t, Phi = (np.asarray(v) for v in oe._system(jnp.asarray(z), data, cfg)[:2])
+        beta = np.asarray(oe._least_squares(jnp.asarray(Phi), cfg.ridge)(jnp.asarray(t)))  # the solver's split
+        held = jax.jit(lambda x: (lambda tp: tp[0] - tp[1] @ beta)(oe._system(x, data, cfg)[:2]))
+        cost = jax.jit(lambda x: jnp.sum(oe._residual(x, data, cfg) ** 2))
+        h = 1e-6
+        steps = h * np.eye(z.size)
+        fd_cost = np.array([(cost(z + e) - cost(z - e)) / (2 * h) for e in steps])
+        fd_held = np.stack([(held(z + e) - held(z - e)) / (2 * h) for e in steps], axis=1)
+    assert np.max(np.abs(fd_cost)) > 1.0  # away from the optimum
+    np.testing.assert_allclose(2 * J.T @ r, fd_cost, rtol=1e-5, atol=1e-6 * np.max(np.abs(fd_cost)))
+    # J itself: the errors' derivative at the fitted x0 and bias, off the columns' span (both
+    # projected by NumPy's least squares, exact off the span, where the step is decided)
+    off_span = lambda M: M - Phi @ np.linalg.lstsq(Phi, M, rcond=1e-12)[0]
+    np.testing.assert_allclose(off_span(J), off_span(fd_held), atol=1e-5 * np.max(np.abs(off_span(fd_held))))
+
+
 def test_plain_output_error_alone_equals_in_a_batch():
     # Plain output error (noise_model=None) takes geodesic-accelerated steps; each lane's steps
     # must still be its own: run 1 alone and among three agree, at the truth.
@@ -176,7 +217,9 @@ def test_plain_output_error_alone_equals_in_a_batch():
     np.testing.assert_allclose(batch.params["wc"], 2.0, rtol=1e-4)
     np.testing.assert_allclose(alone.tau[0], batch.tau[1], rtol=1e-9)
     np.testing.assert_allclose(alone.params["wc"][0], batch.params["wc"][1], rtol=1e-9)
-    assert alone.n_steps[0] == batch.n_steps[1]
+    # every start's own end (both starts reach the same minimum here, so which one is kept,
+    # and with it n_steps, is a tie decided by rounding)
+    np.testing.assert_allclose(alone.start_costs[0], batch.start_costs[1], rtol=1e-9)
 
 
 def test_noise_polynomials_recover_a_known_arma_output_noise():
