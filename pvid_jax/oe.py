@@ -22,7 +22,7 @@ from pvid_jax import _noise, _uncertainty
 from pvid_jax._linalg import cholesky_solve
 from pvid_jax._numerics import float64
 from pvid_jax.analysis import first_crossing
-from pvid_jax.delay import discretize, forced_response, free_response, pade_coefficients, simulate
+from pvid_jax.delay import DelayedDiscrete, discretize, forced_response, free_response, pade_coefficients, simulate
 from pvid_jax.models import Model, _forward, get_model
 from pvid_jax.runs import DataError, Runs
 
@@ -204,14 +204,14 @@ def _closed_loop(cfg: _Config, params):
 
 
 def _channels(z_model, data, cfg: _Config):
-    """The discrete model of each measured channel (one :class:`~pvid_jax.delay.DelayedDiscrete`
-    each, sharing Φ and Γ) and the drive (input or forcing) of one run, for the model's
-    unconstrained parameters ``z_model``."""
+    """The discrete model of one run for the model's unconstrained parameters ``z_model``:
+    the arrays (Φ, Γ, C ``[channels, n]``, D taps ``[channels, taps]``), every measured
+    channel sharing Φ and Γ, and the whole-sample lag (an integer, apart for forward mode)."""
     model = cfg.model
     params = model.to_physical(z_model)
     if cfg.closed_loop:
         A, B, C_out, D_out = _closed_loop(cfg, params)
-        drive, tau = data["f"], 0.0
+        tau = 0.0
     else:
         A, B, C, D = model.state_space(params)
         tau = model.delay_of(params)
@@ -219,10 +219,19 @@ def _channels(z_model, data, cfg: _Config):
             A, B, C, D = _series(_pade_state_space(tau, cfg.pade_order), (A, B, C, D))
             tau = 0.0
         C_out, D_out = C[None], jnp.reshape(D, (1,))
-        drive = data["u"]
     unit = discretize(A, B, C_out[0], 1.0, tau, dt=cfg.dt, method=cfg.hold)
-    discs = [unit._replace(C=C_out[c], D_taps=D_out[c] * unit.D_taps) for c in range(C_out.shape[0])]
-    return discs, drive
+    return (unit.Phi, unit.Gamma, C_out, D_out[:, None] * unit.D_taps[None]), unit.lag
+
+
+def _discs(arrays, lag):
+    """One :class:`~pvid_jax.delay.DelayedDiscrete` per channel from :func:`_channels`."""
+    Phi, Gamma, C_out, D_taps = arrays
+    return [DelayedDiscrete(Phi=Phi, Gamma=Gamma, C=C_out[c], D_taps=D_taps[c], lag=lag) for c in range(C_out.shape[0])]
+
+
+def _drive(data, cfg: _Config):
+    """What the simulation is driven by: the forcing in closed loop, else the input."""
+    return data["f"] if cfg.closed_loop else data["u"]
 
 
 def _whitened(cfg: _Config, z_noise, columns, data, c):
@@ -230,12 +239,14 @@ def _whitened(cfg: _Config, z_noise, columns, data, c):
     return _noise.whiten(cfg.noise, z_noise, columns / data["scale"][c]) * data["weight"][:, None]
 
 
-def _system(z, data, cfg: _Config):
+def _system(z, data, cfg: _Config, discs=None):
     """Whitened, weighted, scaled target t ``[channels·N]`` and linear-parameter columns Phi
     ``[channels·N, n + channels]`` (initial state, then one bias per channel) of one run, and
-    the unwhitened targets and columns per channel. The prediction errors are t - Phi·beta."""
-    discs, drive = _channels(z[: cfg.n_model], data, cfg)
+    the unwhitened targets and columns per channel. The prediction errors are t - Phi·beta.
+    ``discs``: the channels' discrete models when the caller has them (they follow from z)."""
+    discs = _discs(*_channels(z[: cfg.n_model], data, cfg)) if discs is None else discs
     z_noise = z[cfg.n_model:]
+    drive = _drive(data, cfg)
     n_samples = data["weight"].shape[0]
     channels = len(discs)
     targets, bases, whitened_targets, whitened_bases = [], [], [], []
@@ -251,12 +262,12 @@ def _system(z, data, cfg: _Config):
     return jnp.concatenate(whitened_targets), jnp.concatenate(whitened_bases, axis=0), targets, bases
 
 
-def _errors_at(z_model, data, cfg: _Config, beta):
+def _errors_at(discs, data, cfg: _Config, beta):
     """The prediction errors before whitening, ``[channels, N]``, with the linear parameters
     beta (initial state, then biases) held: one simulation from x0 per channel, no
     free-response columns (the cheap way to differentiate them in the model parameters)."""
-    discs, drive = _channels(z_model, data, cfg)
     n = discs[0].Phi.shape[0]
+    drive = _drive(data, cfg)
     return jnp.stack([data["y"][c] - simulate(disc, drive, beta[:n], propagation="blocked") - beta[n + c]
                       for c, disc in enumerate(discs)])
 
@@ -299,18 +310,21 @@ def _projected(t, Phi, dt, dPhi, ridge):
 def _linearize(z, data, cfg: _Config):
     """Residual at z and Kaufman's variable-projection Jacobian (:func:`_projected_jacobian`).
 
-    With the fitted initial state and biases held, the errors depend on the model parameters
-    through one simulation per channel (:func:`_errors_at`, differentiated in those only) and
+    The discretisation is differentiated once, forward mode. With the fitted initial state and
+    biases held, the errors depend on the model parameters through one simulation per channel
+    (:func:`_errors_at`, differentiated along the discretisation's tangents) and
     on the noise parameters through the whitening alone, which is linear in the errors. That
     is the same Jacobian (to rounding) as forward passes through the target and every column
     of :func:`_system`, for less: 32 lanes, precision-k/s, 1026 samples, 28 -> 18 ms plain,
     55 -> 24 ms with an ARMA(1,1) noise model.
     """
-    t, Phi = _system(z, data, cfg)[:2]
+    z_model, z_noise = z[: cfg.n_model], z[cfg.n_model:]
+    arrays, d_arrays, lag = _forward_mode(lambda x: _channels(x, data, cfg), z_model, 0, has_aux=True)
+    t, Phi = _system(z, data, cfg, discs=_discs(arrays, lag))[:2]
     gram_solve = _gram_solver(Phi, cfg.ridge)
     beta = gram_solve(Phi.T @ t)
-    z_model, z_noise = z[: cfg.n_model], z[cfg.n_model:]
-    errors, d_errors = _forward_mode(lambda x: _errors_at(x, data, cfg, beta), z_model, 2)
+    errors_of = lambda a: _errors_at(_discs(a, lag), data, cfg, beta)
+    errors, d_errors = jax.vmap(lambda d: jax.jvp(errors_of, (arrays,), (d,)), out_axes=(None, 2))(d_arrays)
     d_model = jnp.concatenate([_whitened(cfg, z_noise, d_errors[c], data, c) for c in range(errors.shape[0])])
     d_error = d_model
     if z_noise.shape[0]:
