@@ -315,8 +315,8 @@ def _linearize(z, data, cfg: _Config):
     (:func:`_errors_at`, differentiated along the discretisation's tangents) and
     on the noise parameters through the whitening alone, which is linear in the errors. That
     is the same Jacobian (to rounding) as forward passes through the target and every column
-    of :func:`_system`, for less: 32 lanes, precision-k/s, 1026 samples, 28 -> 18 ms plain,
-    55 -> 24 ms with an ARMA(1,1) noise model.
+    of :func:`_system`, for less: a 32-lane iteration of :func:`_lm_pool` on the clean campaign
+    (precision-k/s, 1026 samples) took 20.3 -> 14.8 ms plain, 44 -> 23-25 ms with ARMA(1,1).
     """
     z_model, z_noise = z[: cfg.n_model], z[cfg.n_model:]
     arrays, d_arrays, lag = _forward_mode(lambda x: _channels(x, data, cfg), z_model, 0, has_aux=True)
