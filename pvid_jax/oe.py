@@ -1197,7 +1197,8 @@ class OEFit:
         n_steps: ``[runs]`` solver steps of the kept start.
         cost: ``[runs]`` Σ r² of the (whitened, rms-scaled) residuals at the optimum.
         start_costs: ``[runs, starts]`` final cost of every start; start_converged ``[runs,
-            starts]`` whether each start converged; start_delays ``[starts]`` (s).
+            starts]`` whether each start converged; start_steps ``[runs, starts]`` its solver
+            steps; start_delays ``[starts]`` (s).
         residual_variance: ``[runs]`` variance of the one-step prediction errors in output units².
         vaf: ``[runs]`` variance accounted for, 1 - var(y - ŷ)/var(y), ŷ the simulated output.
         r2: ``[runs]`` 1 - Σ(y - ŷ)²/Σy² (the seed's Eq. 14 form) of the simulated output.
@@ -1222,6 +1223,7 @@ class OEFit:
     cost: np.ndarray
     start_costs: np.ndarray
     start_converged: np.ndarray
+    start_steps: np.ndarray
     start_delays: np.ndarray
     residual_variance: np.ndarray
     vaf: np.ndarray
@@ -1502,7 +1504,7 @@ def fit_oe(
     with float64():
         residual, simulation_error, beta, jac_z = (np.asarray(v) for v in _diagnose_batch(
             jnp.asarray(np.where(np.isfinite(z_best), z_best, 0.0)), jdata, cfg=cfg))
-    return _assemble(runs, cfg, data, z_best, cost_best, code_best, steps[rows, best], cost, start_converged,
+    return _assemble(runs, cfg, data, z_best, cost_best, code_best, steps[rows, best], cost, start_converged, steps,
                      delays, converged,
                      residual, simulation_error, beta, jac_z,
                      settings=dict(delay=delay, noise_model=noise_model, init=init if isinstance(init, str) else "dict",
@@ -1513,7 +1515,8 @@ def fit_oe(
                                    devices=None if device_list is None else len(device_list)))
 
 
-def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs, start_converged, delays, converged,
+def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs, start_converged, start_steps, delays,
+              converged,
               residual, simulation_error, beta, jac_z, *, settings):
     model = cfg.model
     n_runs = runs.n_runs
@@ -1561,7 +1564,8 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
     return OEFit(
         model=model, plant=cfg.plant, params=physical, tau=tau, converged=converged,
         result=tuple(_RESULT_NAMES[c] for c in code_best), n_steps=np.asarray(steps), cost=cost_best,
-        start_costs=start_costs, start_converged=start_converged, start_delays=np.asarray(delays),
+        start_costs=start_costs, start_converged=start_converged, start_steps=np.asarray(start_steps),
+        start_delays=np.asarray(delays),
         residual_variance=variance, vaf=vaf, r2=r2,
         stderr={n: sd[:, j] for j, n in enumerate(model.param_names)},
         stderr_cramer_rao={n: sd_cr[:, j] for j, n in enumerate(model.param_names)},

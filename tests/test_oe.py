@@ -217,8 +217,9 @@ def test_plain_output_error_alone_equals_in_a_batch():
     np.testing.assert_allclose(batch.params["wc"], 2.0, rtol=1e-4)
     np.testing.assert_allclose(alone.tau[0], batch.tau[1], rtol=1e-9)
     np.testing.assert_allclose(alone.params["wc"][0], batch.params["wc"][1], rtol=1e-9)
-    # every start's own end (both starts reach the same minimum here, so which one is kept,
-    # and with it n_steps, is a tie decided by rounding)
+    # every start's own steps and end (both starts reach the same minimum here, so which one
+    # is kept, and with it n_steps, is a tie decided by rounding)
+    np.testing.assert_array_equal(alone.start_steps[0], batch.start_steps[1])
     np.testing.assert_allclose(alone.start_costs[0], batch.start_costs[1], rtol=1e-9)
 
 
