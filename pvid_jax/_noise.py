@@ -104,7 +104,8 @@ def whiten(noise, z_noise, columns):
         e = w - c @ past
         return jnp.concatenate([e[None], past[:-1]], axis=0), e
 
-    _, out = jax.lax.scan(step, jnp.zeros((q,) + columns.shape[1:], columns.dtype), filtered)
+    # 8 samples per loop iteration: an XLA loop iteration costs more than a sample's arithmetic
+    _, out = jax.lax.scan(step, jnp.zeros((q,) + columns.shape[1:], columns.dtype), filtered, unroll=8)
     return out
 
 

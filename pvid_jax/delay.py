@@ -66,7 +66,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pvid_jax._linalg import BLOCK, blocked_recurrence, by_doubling, expm, matrix_power
+from pvid_jax._linalg import block_length, blocked_recurrence, by_doubling, expm, matrix_power
 
 __all__ = [
     "METHODS",
@@ -307,8 +307,9 @@ def forced_response(disc: DelayedDiscrete, u, *, propagation: str = "scan", free
     The driving terms w_k = Σ_j Γ_j u_{k-lag-j} are one gather and one matrix product;
     only x_{k+1} = Φ x_k + w_k is a recursion. ``propagation``: ``"scan"`` (lax.scan),
     ``"associative"`` (lax.associative_scan over the affine maps), ``"blocked"`` (blocks of
-    :data:`~pvid_jax._linalg.BLOCK` samples: dense products inside a block, a short scan across blocks; the
-    fastest here, and what :func:`~pvid_jax.oe.fit_oe` uses) or ``"fft"`` (the impulse
+    :func:`~pvid_jax._linalg.block_length` samples: dense products inside a block, a short
+    scan across blocks; the fastest here, and what :func:`~pvid_jax.oe.fit_oe` uses) or
+    ``"fft"`` (the impulse
     response C Φ^k Γ_j convolved with the shifted input by FFT). All agree to about 1e-12.
 
     Args:
@@ -323,8 +324,8 @@ def forced_response(disc: DelayedDiscrete, u, *, propagation: str = "scan", free
     shifted = _shifted_inputs(disc, u)
     n_samples = u.shape[0]
     if propagation == "blocked":
-        head = _head(disc, n_samples) if free is None else free[:BLOCK]
-        return blocked_recurrence(disc.Phi, head, shifted @ disc.Gamma) + shifted @ disc.D_taps
+        head = _head(disc, n_samples) if free is None else free[:block_length(n_samples)]
+        return blocked_recurrence(disc.Phi, head, shifted, disc.Gamma) + shifted @ disc.D_taps
     if propagation == "fft":
         # C x_k = Σ_{i<k} C Φ^{k-1-i} w_i: a causal convolution, lagged by one sample.
         free = free_response(disc, n_samples) if free is None else free
@@ -341,8 +342,8 @@ def forced_response(disc: DelayedDiscrete, u, *, propagation: str = "scan", free
 
 
 def _head(disc: DelayedDiscrete, n_samples: int):
-    """Rows C Φ^k, k < min(BLOCK, n_samples), by doubling."""
-    return by_doubling(disc.C[None, :], disc.Phi, min(BLOCK, int(n_samples)))
+    """Rows C Φ^k, k < min(block_length(n_samples), n_samples), by doubling."""
+    return by_doubling(disc.C[None, :], disc.Phi, min(block_length(n_samples), int(n_samples)))
 
 
 def free_response(disc: DelayedDiscrete, n_samples: int):
@@ -350,8 +351,9 @@ def free_response(disc: DelayedDiscrete, n_samples: int):
 
     y = forced_response(disc, u) + free_response(disc, N) @ x0, so an initial state (and an
     output bias, a column of ones) can be solved for linearly (variable projection).
-    ``n_samples`` is static. The first :data:`~pvid_jax._linalg.BLOCK` rows by doubling (rows k + 2^m = rows
-    k · Φ^{2^m}), then every block at once from them and the powers Φ^{b·BLOCK}: no
+    ``n_samples`` is static. The first L = :func:`~pvid_jax._linalg.block_length` rows by
+    doubling (rows k + 2^m = rows k · Φ^{2^m}), then every block at once from them and the
+    powers Φ^{b·L}: no
     sequential loop, and under forward mode about half the cost of doubling over all N rows
     (which concatenates ~log2(N) ever larger pieces).
     """
@@ -387,10 +389,9 @@ def simulate(disc: DelayedDiscrete, u, x0, *, propagation: str = "scan"):
     if x0.shape != disc.C.shape:
         raise ValueError(f"x0 must have shape {disc.C.shape}; got {x0.shape}")
     shifted = _shifted_inputs(disc, u)
-    drive = shifted @ disc.Gamma
     if propagation == "blocked":
-        return blocked_recurrence(disc.Phi, _head(disc, u.shape[0]), drive, x0) + shifted @ disc.D_taps
-    states = _propagate(disc.Phi, drive, x0, propagation)
+        return blocked_recurrence(disc.Phi, _head(disc, u.shape[0]), shifted, disc.Gamma, x0) + shifted @ disc.D_taps
+    states = _propagate(disc.Phi, shifted @ disc.Gamma, x0, propagation)
     return states @ disc.C + shifted @ disc.D_taps
 
 
