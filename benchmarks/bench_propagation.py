@@ -3,7 +3,8 @@
 The recursion x_{k+1} = Φ x_k + w_k of the delayed, cubic-held sampled system is the inner
 loop of every fit. ``pvid_jax.delay.forced_response`` offers four ways to run it: ``scan``
 (lax.scan), ``associative`` (lax.associative_scan over the affine maps), ``blocked`` (dense
-products inside blocks of 32 samples, a short scan across blocks: what ``fit_oe`` uses) and
+products inside blocks of 16 samples, 32 for records over 16 384, a short scan across blocks:
+what ``fit_oe`` uses) and
 ``fft`` (the impulse response convolved by FFT). Each is timed on a batch of lanes (vmap,
 as many as the solver runs together at that length), for the output alone and with forward-mode tangents in six
 parameters (the Jacobian of one Levenberg-Marquardt step), and checked against the peer,
