@@ -106,37 +106,47 @@ def by_doubling(first, Phi, count: int):
     return rows[:count]
 
 
-def blocked_recurrence(Phi, head, inputs, Gamma, x0=None):
-    """C x_k, k = 0..N-1, for x_{k+1} = Φ x_k + Γᵀ v_k from x_0 = x0 (zero if None), in
-    blocks of L = ``head.shape[0]`` (normally :func:`block_length`) samples. ``head``: rows C Φ^k,
-    k < L (:func:`by_doubling`); ``inputs`` ``[N, m]``: the v_k; ``Gamma`` ``[m, n]``. ``[N]``.
+def blocked_recurrence(Phi, head, sequence, Gamma, x0=None):
+    """C x_k, k = 0..N-1, for x_{k+1} = Φ x_k + Γᵀ v_k from x_0 = x0 (zero if None), where
+    the inputs are the taps of one sequence: v_k[t] = ``sequence``[k - t + m - 1], t < m
+    (``sequence`` ``[N + m - 1]``, ``Gamma`` ``[m, n]``). In blocks of L = ``head.shape[0]``
+    (normally :func:`block_length`) samples; ``head``: rows C Φ^k, k < L (:func:`by_doubling`).
+    ``[N]``.
 
-    Inside a block, C x_{b+k} = C Φ^k x_b + Σ_{i<k} C Φ^{k-1-i} Γᵀ v_{b+i}: a small lower-
-    triangular product of the impulse response's first L taps with the inputs. The block-start
-    states x_b follow x_{b+L} = Φ^L x_b + Σ_i Φ^{L-1-i} Γᵀ v_{b+i}, a scan of N/L steps.
-    Dense matrix products only: no FFT (XLA's CPU FFT can deadlock its thread pool when
-    batched in a loop, jaxlib 0.10) and no N-step sequential loop, which is slow on a CPU,
-    with forward-mode tangents especially. The model enters only through L x L and L x n
-    matrices and the inputs only as they are, so a tangent in the model costs products with
-    the inputs, not a tangent of the whole [N, n] drive.
+    Inside a block, C x_{b+k} = C Φ^k x_b + Σ_{i<k} C Φ^{k-1-i} Γᵀ v_{b+i}: the first L taps of
+    the impulse response, summed over the taps that read the same sample, times a window of
+    L + m - 1 samples. The block-start states follow x_{b+L} = Φ^L x_b + Σ_i Φ^{L-1-i} Γᵀ v_{b+i},
+    a scan of N/L steps. Dense products only: no FFT (XLA's CPU FFT can deadlock its thread pool
+    when batched in a loop, jaxlib 0.10) and no N-step sequential loop, which is slow on a CPU.
+    The model enters only through L x (L + m - 1) and n x (L + m - 1) matrices, so a tangent in
+    the model costs products of those with the samples, which have no tangent.
     """
-    n_samples, m = inputs.shape
+    m = Gamma.shape[0]
+    n_samples = sequence.shape[0] - m + 1
     n = Phi.shape[0]
     length = head.shape[0]
     blocks = -(-n_samples // length)
-    v = jnp.concatenate([inputs, jnp.zeros((blocks * length - n_samples, m), inputs.dtype)]).reshape(blocks, length, m)
+    width = length + m - 1
+    padded = jnp.concatenate([sequence, jnp.zeros(blocks * length - n_samples, sequence.dtype)])
+    windows = padded[length * jnp.arange(blocks)[:, None] + jnp.arange(width)[None, :]]  # [blocks, L + m - 1]
+    # window position s holds v_{b+i}[t] for i = s + t - (m - 1)
+    i = jnp.arange(width)[:, None] + jnp.arange(m)[None, :] - (m - 1)  # [s, t]
+    t = jnp.broadcast_to(jnp.arange(m)[None, :], i.shape)
+    k = jnp.arange(length)[:, None, None]
     impulse = head @ Gamma.T  # [L, m]: C Φ^j Γᵀ
-    k = jnp.arange(length)
-    gap = k[:, None] - 1 - k[None, :]  # k - 1 - i
-    within = jnp.where((gap >= 0)[:, :, None], impulse[jnp.clip(gap, 0, length - 1)], 0.0)  # [L, L, m]
+    inside = (i >= 0) & (i < k)  # [L, s, t]
+    within = jnp.sum(jnp.where(inside, impulse[jnp.clip(k - 1 - i, 0, length - 1), t], 0.0), axis=-1)  # [L, s]
     powers = by_doubling(jnp.eye(n, dtype=Phi.dtype)[None], Phi, length)  # Φ^k, k = 0..L-1
     block_power = powers[-1] @ Phi
-    carried = jnp.einsum("iam,rim->ra", powers[::-1] @ Gamma.T, v)  # [blocks, n]
+    to_end = powers[::-1] @ Gamma.T  # [L, n, m]: Φ^{L-1-i} Γᵀ
+    valid = (i >= 0) & (i < length)  # [s, t]
+    end = jnp.sum(jnp.where(valid[:, :, None], to_end[jnp.clip(i, 0, length - 1), :, t], 0.0), axis=1)  # [s, n]
+    carried = windows @ end  # [blocks, n]
 
     def step(x, g):
         return block_power @ x + g, x
 
     x0 = jnp.zeros(n, Phi.dtype) if x0 is None else x0
     _, starts = jax.lax.scan(step, x0, carried, unroll=_SCAN_UNROLL)  # x at each block start
-    out = jnp.einsum("kn,rn->rk", head, starts) + jnp.einsum("kim,rim->rk", within, v)
+    out = starts @ head.T + windows @ within.T
     return out.reshape(-1)[:n_samples]

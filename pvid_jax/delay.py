@@ -266,6 +266,15 @@ def discretize(A, B, C, D, tau, *, dt: float, method: str = "cubic") -> DelayedD
     return DelayedDiscrete(Phi=Phi, Gamma=Gamma, C=C, D_taps=D_taps, lag=lag)
 
 
+def _delayed_sequence(disc: DelayedDiscrete, u):
+    """``[samples + taps - 1]``: u_{j - lag - taps + 1}, edge-extended; the shifted inputs'
+    row k, tap t, is its element k - t + taps - 1."""
+    n_samples = u.shape[0]
+    taps = disc.Gamma.shape[0]
+    index = jnp.arange(n_samples + taps - 1) - (taps - 1) - disc.lag
+    return u[jnp.clip(index, 0, n_samples - 1)]
+
+
 def _shifted_inputs(disc: DelayedDiscrete, u):
     """``[samples, taps]`` matrix of u_{k - lag - j}, edge-extended by clipping the index."""
     n_samples = u.shape[0]
@@ -325,7 +334,7 @@ def forced_response(disc: DelayedDiscrete, u, *, propagation: str = "scan", free
     n_samples = u.shape[0]
     if propagation == "blocked":
         head = _head(disc, n_samples) if free is None else free[:block_length(n_samples)]
-        return blocked_recurrence(disc.Phi, head, shifted, disc.Gamma) + shifted @ disc.D_taps
+        return blocked_recurrence(disc.Phi, head, _delayed_sequence(disc, u), disc.Gamma) + shifted @ disc.D_taps
     if propagation == "fft":
         # C x_k = Σ_{i<k} C Φ^{k-1-i} w_i: a causal convolution, lagged by one sample.
         free = free_response(disc, n_samples) if free is None else free
@@ -390,7 +399,8 @@ def simulate(disc: DelayedDiscrete, u, x0, *, propagation: str = "scan"):
         raise ValueError(f"x0 must have shape {disc.C.shape}; got {x0.shape}")
     shifted = _shifted_inputs(disc, u)
     if propagation == "blocked":
-        return blocked_recurrence(disc.Phi, _head(disc, u.shape[0]), shifted, disc.Gamma, x0) + shifted @ disc.D_taps
+        sequence = _delayed_sequence(disc, u)
+        return blocked_recurrence(disc.Phi, _head(disc, u.shape[0]), sequence, disc.Gamma, x0) + shifted @ disc.D_taps
     states = _propagate(disc.Phi, shifted @ disc.Gamma, x0, propagation)
     return states @ disc.C + shifted @ disc.D_taps
 
