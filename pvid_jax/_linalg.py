@@ -17,7 +17,7 @@ import jax.numpy as jnp
 
 _TAYLOR_DEGREE = 18  # remainder 1/19! ~ 8e-18 for a scaled norm <= 1
 _MAX_SQUARINGS = 24  # norms up to 2^24: far beyond any physical model here
-_SCAN_UNROLL = 8  # block-start scan steps per loop iteration: a loop iteration costs more than a step
+SCAN_UNROLL = 8  # steps of a short recurrence per XLA loop iteration: an iteration costs more than a step
 
 
 @jax.jit  # compiled once per shape: eager callers do not re-trace the loops
@@ -51,7 +51,8 @@ def expm(M):
     """e^M by a degree-18 Taylor polynomial of X = M / 2^s (||X||_1 <= 1), squared s times.
 
     The polynomial by Paterson-Stockmeyer (X², X³, X⁴, then Horner in X⁴: 7 products instead
-    of 18); the squarings in a loop of exactly s trips (forward-mode differentiable).
+    of 18); the squarings in a loop of _MAX_SQUARINGS trips, the last ones masked (a static trip
+    count, so that reverse mode differentiates it too).
     """
     norm = jnp.max(jnp.sum(jnp.abs(M), axis=0))
     squarings = jnp.clip(jnp.ceil(jnp.log2(jnp.maximum(norm, 1e-300))), 0, _MAX_SQUARINGS).astype(jnp.int32)
@@ -147,6 +148,6 @@ def blocked_recurrence(Phi, head, sequence, Gamma, x0=None):
         return block_power @ x + g, x
 
     x0 = jnp.zeros(n, Phi.dtype) if x0 is None else x0
-    _, starts = jax.lax.scan(step, x0, carried, unroll=_SCAN_UNROLL)  # x at each block start
+    _, starts = jax.lax.scan(step, x0, carried, unroll=SCAN_UNROLL)  # x at each block start
     out = starts @ head.T + windows @ within.T
     return out.reshape(-1)[:n_samples]

@@ -21,6 +21,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from pvid_jax._linalg import SCAN_UNROLL
+
 
 def parse_noise_model(noise_model) -> tuple[str, int, int]:
     """``None | "none" | "ar:p" | "arma:p,q"`` -> (kind, p, q) with p = deg D, q = deg C."""
@@ -104,8 +106,7 @@ def whiten(noise, z_noise, columns):
         e = w - c @ past
         return jnp.concatenate([e[None], past[:-1]], axis=0), e
 
-    # 8 samples per loop iteration: an XLA loop iteration costs more than a sample's arithmetic
-    _, out = jax.lax.scan(step, jnp.zeros((q,) + columns.shape[1:], columns.dtype), filtered, unroll=8)
+    _, out = jax.lax.scan(step, jnp.zeros((q,) + columns.shape[1:], columns.dtype), filtered, unroll=SCAN_UNROLL)
     return out
 
 

@@ -267,20 +267,23 @@ def discretize(A, B, C, D, tau, *, dt: float, method: str = "cubic") -> DelayedD
 
 
 def _delayed_sequence(disc: DelayedDiscrete, u):
-    """``[samples + taps - 1]``: u_{j - lag - taps + 1}, edge-extended; the shifted inputs'
-    row k, tap t, is its element k - t + taps - 1."""
+    """``[samples + taps - 1]``: u_{j - lag - taps + 1}, edge-extended by clipping the index;
+    the shifted inputs' row k, tap t, is its element k - t + taps - 1."""
     n_samples = u.shape[0]
     taps = disc.Gamma.shape[0]
     index = jnp.arange(n_samples + taps - 1) - (taps - 1) - disc.lag
     return u[jnp.clip(index, 0, n_samples - 1)]
 
 
+def _taps(sequence, taps: int):
+    """``[samples, taps]`` rows of :func:`_delayed_sequence`: row k, tap t = u_{k - lag - t}."""
+    n_samples = sequence.shape[0] - taps + 1
+    return sequence[jnp.arange(n_samples)[:, None] - jnp.arange(taps)[None, :] + taps - 1]
+
+
 def _shifted_inputs(disc: DelayedDiscrete, u):
     """``[samples, taps]`` matrix of u_{k - lag - j}, edge-extended by clipping the index."""
-    n_samples = u.shape[0]
-    taps = disc.Gamma.shape[0]
-    index = jnp.arange(n_samples)[:, None] - disc.lag - jnp.arange(taps)[None, :]
-    return u[jnp.clip(index, 0, n_samples - 1)]
+    return _taps(_delayed_sequence(disc, u), disc.Gamma.shape[0])
 
 
 def _propagate(Phi, drive, x0, propagation):
@@ -330,11 +333,12 @@ def forced_response(disc: DelayedDiscrete, u, *, propagation: str = "scan", free
     u = jnp.asarray(u, dtype=disc.Phi.dtype)
     if u.ndim != 1:
         raise ValueError(f"u must be one run, shape [samples]; got {u.shape} (vmap over runs)")
-    shifted = _shifted_inputs(disc, u)
+    sequence = _delayed_sequence(disc, u)
+    shifted = _taps(sequence, disc.Gamma.shape[0])
     n_samples = u.shape[0]
     if propagation == "blocked":
         head = _head(disc, n_samples) if free is None else free[:block_length(n_samples)]
-        return blocked_recurrence(disc.Phi, head, _delayed_sequence(disc, u), disc.Gamma) + shifted @ disc.D_taps
+        return blocked_recurrence(disc.Phi, head, sequence, disc.Gamma) + shifted @ disc.D_taps
     if propagation == "fft":
         # C x_k = Σ_{i<k} C Φ^{k-1-i} w_i: a causal convolution, lagged by one sample.
         free = free_response(disc, n_samples) if free is None else free
@@ -397,9 +401,9 @@ def simulate(disc: DelayedDiscrete, u, x0, *, propagation: str = "scan"):
     x0 = jnp.asarray(x0, dtype=disc.Phi.dtype)
     if x0.shape != disc.C.shape:
         raise ValueError(f"x0 must have shape {disc.C.shape}; got {x0.shape}")
-    shifted = _shifted_inputs(disc, u)
+    sequence = _delayed_sequence(disc, u)
+    shifted = _taps(sequence, disc.Gamma.shape[0])
     if propagation == "blocked":
-        sequence = _delayed_sequence(disc, u)
         return blocked_recurrence(disc.Phi, _head(disc, u.shape[0]), sequence, disc.Gamma, x0) + shifted @ disc.D_taps
     states = _propagate(disc.Phi, shifted @ disc.Gamma, x0, propagation)
     return states @ disc.C + shifted @ disc.D_taps
