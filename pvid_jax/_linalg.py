@@ -46,13 +46,10 @@ def cholesky_solve(A, b):
     return jax.lax.fori_loop(0, n, backward, jnp.zeros_like(b))
 
 
-@jax.jit
-def expm(M):
-    """e^M by a degree-18 Taylor polynomial of X = M / 2^s (||X||_1 <= 1), squared s times.
+def _scaled_taylor(M):
+    """(T, s): the degree-18 Taylor polynomial T of X = M / 2^s, ||X||_1 <= 1, so e^M = T^(2^s).
 
-    The polynomial by Paterson-Stockmeyer (X², X³, X⁴, then Horner in X⁴: 7 products instead
-    of 18); the squarings in a loop of _MAX_SQUARINGS trips, the last ones masked (a static trip
-    count, so that reverse mode differentiates it too).
+    By Paterson-Stockmeyer: X², X³, X⁴, then Horner in X⁴ (7 products instead of 18).
     """
     norm = jnp.max(jnp.sum(jnp.abs(M), axis=0))
     squarings = jnp.clip(jnp.ceil(jnp.log2(jnp.maximum(norm, 1e-300))), 0, _MAX_SQUARINGS).astype(jnp.int32)
@@ -63,12 +60,28 @@ def expm(M):
     X4 = X2 @ X2
     coefficients = [1.0 / math.factorial(k) for k in range(_TAYLOR_DEGREE + 1)]
     groups = [coefficients[i:i + 4] for i in range(0, _TAYLOR_DEGREE + 1, 4)]
-    E = None
+    T = None
     for group in reversed(groups):
         chunk = sum(c * P for c, P in zip(group, powers))
-        E = chunk if E is None else chunk + X4 @ E
-    E = jax.lax.fori_loop(0, _MAX_SQUARINGS, lambda i, E: jnp.where(i < squarings, E @ E, E), E)
-    return E
+        T = chunk if T is None else chunk + X4 @ T
+    return T, squarings
+
+
+@jax.jit
+def expm(M):
+    """e^M by scaling and squaring (:func:`_scaled_taylor`), differentiable in both modes: the
+    squarings run in a loop of _MAX_SQUARINGS trips, the unneeded ones masked (reverse mode
+    needs a static trip count)."""
+    T, squarings = _scaled_taylor(M)
+    return jax.lax.fori_loop(0, _MAX_SQUARINGS, lambda i, E: jnp.where(i < squarings, E @ E, E), T)
+
+
+@jax.jit
+def expm_forward(M):
+    """:func:`expm` with only the needed squarings (a loop of dynamic length; under vmap, the
+    batch's largest count): forward mode and vmap, not reverse mode."""
+    T, squarings = _scaled_taylor(M)
+    return jax.lax.while_loop(lambda c: c[0] < squarings, lambda c: (c[0] + 1, c[1] @ c[1]), (jnp.int32(0), T))[1]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -107,8 +120,9 @@ def by_doubling(first, Phi, count: int):
     return rows[:count]
 
 
-def blocked_recurrence(Phi, head, sequence, Gamma, x0=None):
-    """C x_k, k = 0..N-1, for x_{k+1} = Φ x_k + Γᵀ v_k from x_0 = x0 (zero if None), where
+def blocked_recurrence(Phi, head, sequence, Gamma, x0=None, direct=None):
+    """C x_k + Dᵀ v_k, k = 0..N-1, for x_{k+1} = Φ x_k + Γᵀ v_k from x_0 = x0 (zero if None),
+    D = ``direct`` ``[m]`` (zero if None), where
     the inputs are the taps of one sequence: v_k[t] = ``sequence``[k - t + m - 1], t < m
     (``sequence`` ``[N + m - 1]``, ``Gamma`` ``[m, n]``). In blocks of L = ``head.shape[0]``
     (normally :func:`block_length`) samples; ``head``: rows C Φ^k, k < L (:func:`by_doubling`).
@@ -116,7 +130,8 @@ def blocked_recurrence(Phi, head, sequence, Gamma, x0=None):
 
     Inside a block, C x_{b+k} = C Φ^k x_b + Σ_{i<k} C Φ^{k-1-i} Γᵀ v_{b+i}: the first L taps of
     the impulse response, summed over the taps that read the same sample, times a window of
-    L + m - 1 samples. The block-start states follow x_{b+L} = Φ^L x_b + Σ_i Φ^{L-1-i} Γᵀ v_{b+i},
+    L + m - 1 samples; the direct term joins that kernel (it reads sample i = k). The
+    block-start states follow x_{b+L} = Φ^L x_b + Σ_i Φ^{L-1-i} Γᵀ v_{b+i},
     a scan of N/L steps. Dense products only: no FFT (XLA's CPU FFT can deadlock its thread pool
     when batched in a loop, jaxlib 0.10) and no N-step sequential loop, which is slow on a CPU.
     The model enters only through L x (L + m - 1) and n x (L + m - 1) matrices, so a tangent in
@@ -136,7 +151,10 @@ def blocked_recurrence(Phi, head, sequence, Gamma, x0=None):
     k = jnp.arange(length)[:, None, None]
     impulse = head @ Gamma.T  # [L, m]: C Φ^j Γᵀ
     inside = (i >= 0) & (i < k)  # [L, s, t]
-    within = jnp.sum(jnp.where(inside, impulse[jnp.clip(k - 1 - i, 0, length - 1), t], 0.0), axis=-1)  # [L, s]
+    kernel = jnp.where(inside, impulse[jnp.clip(k - 1 - i, 0, length - 1), t], 0.0)  # [L, s, t]
+    if direct is not None:
+        kernel = kernel + jnp.where(i == k, direct[t], 0.0)
+    within = jnp.sum(kernel, axis=-1)  # [L, s]
     powers = by_doubling(jnp.eye(n, dtype=Phi.dtype)[None], Phi, length)  # Φ^k, k = 0..L-1
     block_power = powers[-1] @ Phi
     to_end = powers[::-1] @ Gamma.T  # [L, n, m]: Φ^{L-1-i} Γᵀ

@@ -66,7 +66,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pvid_jax._linalg import block_length, blocked_recurrence, by_doubling, expm, matrix_power
+from pvid_jax._linalg import block_length, blocked_recurrence, by_doubling, expm, expm_forward, matrix_power
 
 __all__ = [
     "METHODS",
@@ -133,7 +133,7 @@ class DelayedDiscrete(NamedTuple):
     lag: jax.Array
 
 
-def _moments(A, B, h, dt, degree):
+def _moments(A, B, h, dt, degree, exponential_of):
     """e^{A h} and M_q(h) = ∫_0^h e^{A(h-s)} B (s/dt)^q / q! ds for q = 0..degree.
 
     One matrix exponential of the (n + degree + 1) block matrix
@@ -142,7 +142,8 @@ def _moments(A, B, h, dt, degree):
     which drives x' = A x + B ξ_0; so column n + q of the exponential holds M_q(h).
     The 1/dt scaling keeps every moment of the size h·|B| (well conditioned).
 
-    Returns ``(expAh [n, n], moments [n, degree + 1])``.
+    ``exponential_of``: the matrix exponential to use. Returns ``(expAh [n, n], moments
+    [n, degree + 1])``.
     """
     n = A.shape[0]
     size = n + degree + 1
@@ -150,7 +151,7 @@ def _moments(A, B, h, dt, degree):
     generator = generator.at[:n, :n].set(A).at[:n, n].set(B)
     for q in range(degree):
         generator = generator.at[n + q, n + q + 1].set(1.0 / dt)
-    exponential = expm(generator * h)
+    exponential = exponential_of(generator * h)
     return exponential[:n, :n], exponential[:n, n:]
 
 
@@ -185,7 +186,7 @@ def _check_model(A, B, C, D):
     return A.astype(dtype), B.astype(dtype), C.astype(dtype), D.astype(dtype)
 
 
-def discretize(A, B, C, D, tau, *, dt: float, method: str = "cubic") -> DelayedDiscrete:
+def discretize(A, B, C, D, tau, *, dt: float, method: str = "cubic", forward_only: bool = False) -> DelayedDiscrete:
     """Exact discrete model of H(s)·e^{-tau s} for a held input sampled every dt.
 
     dx/dt = A x + B ũ(t - tau), y = C x + D ũ(t - tau), with ũ the ``method`` hold of the
@@ -205,6 +206,9 @@ def discretize(A, B, C, D, tau, *, dt: float, method: str = "cubic") -> DelayedD
         tau: scalar delay (s), tau >= 0; may be traced. (A negative tau advances the input.)
         dt: sample time (s), static Python float > 0.
         method: static, one of ``"zoh"``, ``"foh"``, ``"cubic"``.
+        forward_only: static; True: differentiable in forward mode (jvp, jacfwd) only, not
+            reverse mode, for less work (the matrix exponentials square only as often as
+            their norms need: :func:`~pvid_jax._linalg.expm_forward`). The solver's choice.
 
     Returns:
         :class:`DelayedDiscrete`, with tap j acting on u_{k - lag - j}.
@@ -232,8 +236,9 @@ def discretize(A, B, C, D, tau, *, dt: float, method: str = "cubic") -> DelayedD
     h1 = fraction * dt
     h2 = dt - h1
 
-    exp1, moments1 = _moments(A, B, h1, dt, degree)
-    exp2, moments2 = _moments(A, B, h2, dt, degree)
+    exponential_of = expm_forward if forward_only else expm
+    exp1, moments1 = _moments(A, B, h1, dt, degree, exponential_of)
+    exp2, moments2 = _moments(A, B, h2, dt, degree, exponential_of)
     Phi = exp2 @ exp1
 
     # Sub-interval 1: the end of segment k-m-1, starting at r = 1 - φ; carried to the step
@@ -334,11 +339,11 @@ def forced_response(disc: DelayedDiscrete, u, *, propagation: str = "scan", free
     if u.ndim != 1:
         raise ValueError(f"u must be one run, shape [samples]; got {u.shape} (vmap over runs)")
     sequence = _delayed_sequence(disc, u)
-    shifted = _taps(sequence, disc.Gamma.shape[0])
     n_samples = u.shape[0]
     if propagation == "blocked":
         head = _head(disc, n_samples) if free is None else free[:block_length(n_samples)]
-        return blocked_recurrence(disc.Phi, head, sequence, disc.Gamma) + shifted @ disc.D_taps
+        return blocked_recurrence(disc.Phi, head, sequence, disc.Gamma, direct=disc.D_taps)
+    shifted = _taps(sequence, disc.Gamma.shape[0])
     if propagation == "fft":
         # C x_k = Σ_{i<k} C Φ^{k-1-i} w_i: a causal convolution, lagged by one sample.
         free = free_response(disc, n_samples) if free is None else free
@@ -402,9 +407,9 @@ def simulate(disc: DelayedDiscrete, u, x0, *, propagation: str = "scan"):
     if x0.shape != disc.C.shape:
         raise ValueError(f"x0 must have shape {disc.C.shape}; got {x0.shape}")
     sequence = _delayed_sequence(disc, u)
-    shifted = _taps(sequence, disc.Gamma.shape[0])
     if propagation == "blocked":
-        return blocked_recurrence(disc.Phi, _head(disc, u.shape[0]), sequence, disc.Gamma, x0) + shifted @ disc.D_taps
+        return blocked_recurrence(disc.Phi, _head(disc, u.shape[0]), sequence, disc.Gamma, x0, direct=disc.D_taps)
+    shifted = _taps(sequence, disc.Gamma.shape[0])
     states = _propagate(disc.Phi, shifted @ disc.Gamma, x0, propagation)
     return states @ disc.C + shifted @ disc.D_taps
 

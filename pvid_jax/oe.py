@@ -203,10 +203,11 @@ def _closed_loop(cfg: _Config, params):
 # ---------------------------------------------------------------------------------------------
 
 
-def _channels(z_model, data, cfg: _Config):
+def _channels(z_model, data, cfg: _Config, forward_only: bool = False):
     """The discrete model of one run for the model's unconstrained parameters ``z_model``:
     the arrays (Φ, Γ, C ``[channels, n]``, D taps ``[channels, taps]``), every measured
-    channel sharing Φ and Γ, and the whole-sample lag (an integer, apart for forward mode)."""
+    channel sharing Φ and Γ, and the whole-sample lag (an integer, apart for forward mode).
+    ``forward_only``: see :func:`~pvid_jax.delay.discretize`."""
     model = cfg.model
     params = model.to_physical(z_model)
     if cfg.closed_loop:
@@ -219,7 +220,7 @@ def _channels(z_model, data, cfg: _Config):
             A, B, C, D = _series(_pade_state_space(tau, cfg.pade_order), (A, B, C, D))
             tau = 0.0
         C_out, D_out = C[None], jnp.reshape(D, (1,))
-    unit = discretize(A, B, C_out[0], 1.0, tau, dt=cfg.dt, method=cfg.hold)
+    unit = discretize(A, B, C_out[0], 1.0, tau, dt=cfg.dt, method=cfg.hold, forward_only=forward_only)
     return (unit.Phi, unit.Gamma, C_out, D_out[:, None] * unit.D_taps[None]), unit.lag
 
 
@@ -319,7 +320,8 @@ def _linearize(z, data, cfg: _Config):
     (precision-k/s, 1026 samples) took 20.3 -> 14.8 ms plain, 44 -> 23-25 ms with ARMA(1,1).
     """
     z_model, z_noise = z[: cfg.n_model], z[cfg.n_model:]
-    arrays, d_arrays, lag = _forward_mode(lambda x: _channels(x, data, cfg), z_model, 0, has_aux=True)
+    arrays, d_arrays, lag = _forward_mode(lambda x: _channels(x, data, cfg, forward_only=True), z_model, 0,
+                                          has_aux=True)
     t, Phi = _system(z, data, cfg, discs=_discs(arrays, lag))[:2]
     gram_solve = _gram_solver(Phi, cfg.ridge)
     beta = gram_solve(Phi.T @ t)

@@ -152,15 +152,16 @@ def test_continuous_across_whole_samples(name, method):
 def _tau_jacobian_and_differences(model, tau, u, x0, method, step=1e-6):
     A, B, C, D = model
 
-    def output(delay_s):
-        disc = delay.discretize(A, B, C, D, delay_s, dt=DT, method=method)
+    def output(delay_s, forward_only=False):
+        disc = delay.discretize(A, B, C, D, delay_s, dt=DT, method=method, forward_only=forward_only)
         return delay.simulate(disc, u, x0)
 
     with jax.enable_x64(True):
         forward = np.asarray(jax.jacfwd(output)(tau))
+        forward_only = np.asarray(jax.jacfwd(lambda d: output(d, forward_only=True))(tau))
         reverse = np.asarray(jax.grad(lambda d: jnp.sum(output(d)))(tau))
         differences = (np.asarray(output(tau + step)) - np.asarray(output(tau - step))) / (2 * step)
-    return forward, reverse, differences
+    return forward, forward_only, reverse, differences
 
 
 # Gradients in tau. y = C x is C^2 in tau for cubic, C^1 for foh (its second derivative
@@ -191,9 +192,10 @@ def test_tau_gradient_matches_finite_differences(name, method, where, tolerance)
     u, x0 = _random_run(model[0].shape[0], seed=3)
     boundary = 2 * DT
     tau = {"left": boundary - 1e-3, "right": boundary + 1e-3, "across": boundary}[where]
-    forward, reverse, differences = _tau_jacobian_and_differences(model, tau, u, x0, method)
+    forward, forward_only, reverse, differences = _tau_jacobian_and_differences(model, tau, u, x0, method)
     scale = np.max(np.abs(differences))
     assert np.max(np.abs(forward - differences)) / scale < tolerance
+    assert np.max(np.abs(forward_only - differences)) / scale < tolerance  # discretize(forward_only=True)
     # Reverse mode (jax.grad of the sum) agrees with forward mode.
     assert abs(reverse - differences.sum()) / np.abs(differences).sum() < tolerance
 
@@ -203,8 +205,8 @@ def test_tau_gradient_continuous_across_whole_samples(method):
     # Invariant: the derivative has no jump at a whole sample for foh and cubic (D = 0).
     model = MODELS["crossover-nm"]
     u, x0 = _random_run(model[0].shape[0], seed=4)
-    left, _, _ = _tau_jacobian_and_differences(model, 2 * DT - 1e-9, u, x0, method)
-    right, _, _ = _tau_jacobian_and_differences(model, 2 * DT + 1e-9, u, x0, method)
+    left, _, _, _ = _tau_jacobian_and_differences(model, 2 * DT - 1e-9, u, x0, method)
+    right, _, _, _ = _tau_jacobian_and_differences(model, 2 * DT + 1e-9, u, x0, method)
     # measured: <= 2e-6 of max |dy/dtau| (the second derivative times 2e-9 s)
     assert np.max(np.abs(left - right)) / np.max(np.abs(left)) < 1e-5
 
@@ -212,7 +214,7 @@ def test_tau_gradient_continuous_across_whole_samples(method):
 def test_tau_gradient_finite_at_zero_delay():
     model = MODELS["crossover-nm"]
     u, x0 = _random_run(model[0].shape[0], seed=5)
-    forward, reverse, _ = _tau_jacobian_and_differences(model, 0.0, u, x0, "cubic")
+    forward, _, reverse, _ = _tau_jacobian_and_differences(model, 0.0, u, x0, "cubic")
     with jax.enable_x64(True):
         one_sided = (
             _simulate(model, 1e-6, u, x0, "cubic") - _simulate(model, 0.0, u, x0, "cubic")
@@ -309,10 +311,12 @@ def test_configuration_errors_name_the_value():
 @pytest.mark.parametrize("method", ["zoh", "foh", "cubic"])
 @pytest.mark.parametrize("propagation", ["fft", "blocked"])
 @pytest.mark.parametrize("n_samples", [None, 5, 97])
-def test_convolution_propagations_equal_scan(method, propagation, n_samples):
+@pytest.mark.parametrize("name", ["crossover-nm", "lead-lag D!=0"])
+def test_convolution_propagations_equal_scan(method, propagation, n_samples, name):
     # Invariant: the convolution and blocked forms of the same recursion give the same output
-    # (97 samples: a partial last block; 5: shorter than one block).
-    A, B, C, D = MODELS["crossover-nm"]
+    # (97 samples: a partial last block; 5: shorter than one block; D != 0: the direct term's
+    # taps at a fractional delay).
+    A, B, C, D = MODELS[name]
     u, _ = _random_run(A.shape[0], seed=7)
     u = u if n_samples is None else u[:n_samples]
     with jax.enable_x64(True):
