@@ -294,20 +294,6 @@ def _projected_jacobian(Phi, gram_solve, d_error):
     return d_error - Phi @ jax.vmap(gram_solve, in_axes=1, out_axes=1)(Phi.T @ d_error)
 
 
-def _projected(t, Phi, dt, dPhi, ridge):
-    """Residual r, linear parameters beta and the exact (Golub-Pereyra) Jacobian of r by
-    variable projection, from the whitened target and columns and their tangents ``[.., P]``:
-    Kaufman's Jacobian (:func:`_projected_jacobian`; the gradient Jᵀr is exact with it) plus
-    the term for beta's change, -Phi (PhiᵀPhi)⁻¹ dPhiᵀ r.
-    """
-    gram_solve = _gram_solver(Phi, ridge)
-    beta = gram_solve(Phi.T @ t)
-    residual = t - Phi @ beta
-    jacobian = _projected_jacobian(Phi, gram_solve, dt - jnp.einsum("mkp,k->mp", dPhi, beta))
-    jacobian = jacobian - Phi @ jax.vmap(gram_solve, in_axes=1, out_axes=1)(jnp.einsum("mkp,m->kp", dPhi, residual))
-    return residual, beta, jacobian
-
-
 def _linearize(z, data, cfg: _Config):
     """Residual at z and Kaufman's variable-projection Jacobian (:func:`_projected_jacobian`).
 
@@ -319,6 +305,12 @@ def _linearize(z, data, cfg: _Config):
     of :func:`_system`, for less: a 32-lane iteration of :func:`_lm_pool` on the clean campaign
     (precision-k/s, 1026 samples) took 20.3 -> 14.8 ms plain, 44 -> 23-25 ms with ARMA(1,1).
     """
+    return _linearization(z, data, cfg)[:2]
+
+
+def _linearization(z, data, cfg: _Config):
+    """:func:`_linearize`'s residual and Jacobian, then the linear parameters beta and the
+    unwhitened prediction errors ``[channels, N]`` at z."""
     z_model, z_noise = z[: cfg.n_model], z[cfg.n_model:]
     arrays, d_arrays, lag = _forward_mode(lambda x: _channels(x, data, cfg, forward_only=True), z_model, 0,
                                           has_aux=True)
@@ -332,7 +324,7 @@ def _linearize(z, data, cfg: _Config):
     if z_noise.shape[0]:
         whiten = lambda x: jnp.concatenate([_whitened(cfg, x, e[:, None], data, c)[:, 0] for c, e in enumerate(errors)])
         d_error = jnp.concatenate([d_model, _forward_mode(whiten, z_noise, 1)[1]], axis=1)
-    return t - Phi @ beta, _projected_jacobian(Phi, gram_solve, d_error)
+    return t - Phi @ beta, _projected_jacobian(Phi, gram_solve, d_error), beta, errors
 
 
 def _residual(z, data, cfg):
@@ -732,21 +724,13 @@ def _solve_on(devices, starts, data, **settings):
 
 @functools.partial(jax.jit, static_argnames=("cfg",), compiler_options=_RUN_ONCE)
 def _diagnose_batch(z, data, *, cfg):
-    """Residuals, simulation errors, linear parameters and the exact Jacobian dr/dz at z
-    ``[runs, P]`` (:func:`_projected`, forward passes through every column of :func:`_system`)."""
-
-    def one(lane):
-        z1, d1 = lane
-
-        def system(x):
-            t, Phi, targets, bases = _system(x, d1, cfg)
-            return (t, Phi), (targets, bases)
-
-        (t, Phi), (dt, dPhi), (targets, bases) = _forward_mode(system, z1, (1, 2), has_aux=True)
-        residual, beta, jacobian = _projected(t, Phi, dt, dPhi, cfg.ridge)
-        simulation_error = jnp.stack([target - basis @ beta for target, basis in zip(targets, bases)])
-        return residual, simulation_error, beta, jacobian
-
+    """Residuals, prediction errors, linear parameters and Kaufman's Jacobian at z ``[runs, P]``
+    (:func:`_linearization`). Kaufman's Jacobian J = (I - P_Phi) dt/dz gives the Cramér-Rao
+    bound of the nonlinear parameters with the linear ones (x0, bias) estimated beside them:
+    (JᵀJ)⁻¹ is the Schur complement of the joint information. The exact (Golub-Pereyra)
+    Jacobian of the projected residual adds a term in the range of Phi, proportional to the
+    residual, which would only shrink the bound."""
+    one = lambda lane: (lambda r, J, beta, errors: (r, errors, beta, J))(*_linearization(*lane, cfg))
     return _chunked_map(one, (z, data), lane_chunk(data["weight"].shape[-1]))
 
 
