@@ -487,10 +487,14 @@ STALL_TOL = 100.0
 """A lane of :func:`_lm_pool` whose cost fell by less than STALL_TOL · cost_tol residual
 variances per step over STALL_WINDOW steps has stalled (a heavily damped crawl along a flat
 valley, where single steps never test as converged) and is done. With the default cost_tol,
-0.1 residual variance in 10 steps: a change of fit the data cannot tell from none. Measured
-on six 43-run campaigns (``synthetic.campaign(seed=0, 1, 2)``, default and light noise): 258
-of 258 runs converged, against 255 with 10 (three crawls along the precision model's
-lag-to-integrator and lead valleys cut off at 200 steps), the crossover medians within 0.1 %."""
+one residual variance in 10 steps: a change of fit the data cannot tell from none (MATLAB's
+default tolerance, 0.01 % of the cost per step, is 0.1 residual variance per step at 1000
+samples). Measured on ten 43-run campaigns (``synthetic.campaign(seed=0..4)``, default and
+light noise): 430 of 430 runs converged. Against 0.1 residual variance in 10 steps (cost_tol
+1e-4, before 2026-12-18): 23-24 % fewer lane steps on seeds 0 and 1 (default noise) and 0
+(light), 7 % on a noise-free campaign, the same crossover medians to 0.01 %. With 0.01, three
+of 258 runs crawled along the precision model's lag-to-integrator and lead valleys to the
+200-step limit."""
 
 
 def _lm_pool(z0, fallback, data, *, cfg, max_steps, cost_tol, rtol, atol):
@@ -1315,7 +1319,7 @@ def fit_oe(
     delay_range: tuple[float, float] = DEFAULT_DELAY_RANGE,
     burn_in: float | None = None,
     init_entry: int = 8,
-    cost_tol: float = 1e-4,
+    cost_tol: float = 1e-3,
     rtol: float = 1e-8,
     atol: float = 1e-10,
     loop_pade_order: int = LOOP_PADE_ORDER,
