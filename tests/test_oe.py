@@ -206,6 +206,45 @@ def test_solver_gradient_equals_finite_differences_of_the_projected_cost(setting
     np.testing.assert_allclose(off_span(J), off_span(fd_held), atol=1e-5 * np.max(np.abs(off_span(fd_held))))
 
 
+@pytest.mark.parametrize("noise_model", [None, "arma:1,1"])
+def test_cramer_rao_bound_is_the_joint_information_with_x0_and_bias(noise_model):
+    # The reported Cramér-Rao covariance of the model parameters must be the (z, z) block of
+    # s² (FᵀF)⁻¹ for the joint residual t(z) - Phi(z)·beta in (z, beta): x0 and the bias are
+    # estimated beside z, and their uncertainty widens z's. F by central differences in z at
+    # the fitted beta, and -Phi for beta; s² on M - P - n_linear degrees of freedom.
+    import jax
+    import jax.numpy as jnp
+
+    from pvid_jax import oe
+
+    runs = synthetic.seed_loop(noise="white", seed=2)
+    fit = fit_oe(runs, model="crossover-nm", starts=2, noise_model=noise_model)
+    model = fit.model
+    cfg = oe._Config(model=model, hold="cubic", pade_order=0, noise=oe._noise.parse_noise_model(noise_model),
+                     closed_loop=False, forcing_enters="error", plant=None, loop_pade_order=oe.LOOP_PADE_ORDER,
+                     dt=runs.dt, ridge=1e-9)
+    data = {k: jnp.asarray(v[0]) for k, v in oe._prepare_data(runs, cfg, fit.settings["burn_in_samples"]).items()}
+    with jax.enable_x64(True):
+        physical = {n: float(fit.params[n][0]) for n in model.param_names}
+        z = np.asarray(model.to_unconstrained(physical))
+        if noise_model is not None:
+            z = np.r_[z, oe._noise.step_down(fit.noise_D[0]), oe._noise.step_down(fit.noise_C[0])]
+        system = jax.jit(lambda x: oe._system(x, data, cfg)[:2])
+        t, Phi = (np.asarray(v) for v in system(jnp.asarray(z)))
+        beta = np.linalg.lstsq(Phi, t, rcond=None)[0]
+        joint = lambda x: (lambda tp: np.asarray(tp[0]) - np.asarray(tp[1]) @ beta)(system(jnp.asarray(x)))
+        h = 1e-6
+        D = np.stack([(joint(z + h * e) - joint(z - h * e)) / (2 * h) for e in np.eye(z.size)], axis=1)
+        transform = np.asarray(_physical_batch(z[None], model=model, noise=cfg.noise)[1][0])
+    residual = t - Phi @ beta
+    F = np.concatenate([D, -Phi], axis=1)
+    s2 = residual @ residual / (residual.size - z.size - Phi.shape[1])
+    block = (s2 * np.linalg.inv(F.T @ F))[: model.n_params, : model.n_params]
+    reference = transform @ block @ transform.T
+    np.testing.assert_allclose(fit.covariance_cramer_rao[0], reference, rtol=1e-4,
+                               atol=1e-6 * np.max(np.abs(np.diag(reference))))
+
+
 def test_plain_output_error_alone_equals_in_a_batch():
     # Plain output error (noise_model=None) takes geodesic-accelerated steps; each lane's steps
     # must still be its own: run 1 alone and among three agree, at the truth.
