@@ -39,8 +39,8 @@ def test_white_noise_default_is_unbiased_and_no_worse_than_arx8(white):
 
 def test_white_noise_closed_loop_is_unbiased(white):
     # Issue 3 target 2: the closed-loop fit (the loop simulated from the forcing) has no
-    # significant crossover bias. Measured: mean +1.58 % +- 3.06 % (s.e.), median |error|
-    # 6.42 % (above ARX entry 8's 4.82 %: the forcing alone carries less information; README).
+    # significant crossover bias. Measured: mean +1.94 % +- 3.11 % (s.e.), median |error|
+    # 6.58 % (above ARX entry 8's 4.82 %: the forcing alone carries less information; README).
     runs = white[0]
     fit = fit_oe(runs, model="crossover-nm", closed_loop=True)
     assert np.all(fit.converged)
@@ -65,8 +65,8 @@ def test_closed_loop_delay_does_not_run_off_past_its_pade_range():
 @pytest.mark.parametrize("corrected", [True, False])
 def test_reported_standard_errors_match_the_scatter(white, corrected):
     # Issue 3 target 4: mean reported standard error within a factor 1.5 of the observed scatter
-    # over 24 realisations, for tau and the crossover. Measured: tau 20.4 ms reported (Morelli;
-    # Cramer-Rao 20.0 ms) vs 21.8 ms observed; crossover 0.134 vs 0.163 rad/s.
+    # over 24 realisations, for tau and the crossover. Measured: tau 20.7 ms reported (Morelli;
+    # Cramer-Rao 20.3 ms) vs 21.8 ms observed; crossover 0.134 vs 0.163 rad/s.
     runs, fit, _ = white
     stderr = fit.stderr if corrected else fit.stderr_cramer_rao
     crossover = fit.crossover(corrected=corrected)
@@ -79,7 +79,7 @@ def test_campaign_default_beats_arx8():
     # Issue 3 target 3 on 12 runs of the default campaign (remnant and gusts, 8 '3g' + 4
     # 'level'): the default fit's median and 90th-percentile crossover errors are no worse
     # than ARX entry 8's on the same runs, and every run converges. Full campaign (README):
-    # 9.97 % / 17.0 % vs 11.0 % / 30.5 %, 43/43 converged.
+    # 9.97 % / 17.1 % vs 11.0 % / 30.5 %, 43/43 converged.
     runs = synthetic.campaign().select(list(range(8)) + list(range(33, 37)))
     fit = fit_oe(runs, model="precision-k/s")
     assert np.all(fit.converged)
@@ -96,7 +96,7 @@ def test_light_campaign_meets_the_aim():
     # gusts (ARX entry 8 there: about 2 % / 4 % on the whole campaign, near the issue's "such
     # data"): median <= 1 %, p90 <= 3 %, phase-margin median error <= 3 deg, every run
     # converged. Measured on the whole campaign (README):
-    # 0.73 % / 2.47 %, 0.49 deg, 43/43.
+    # 0.73 % / 2.47 %, 0.48 deg, 43/43.
     runs = synthetic.campaign(noise_scale=synthetic.LIGHT_NOISE).select(list(range(8)) + list(range(33, 37)))
     fit = fit_oe(runs, model="precision-k/s")
     assert np.all(fit.converged)
