@@ -728,14 +728,13 @@ def _solve_on(devices, starts, data, **settings):
 
 @functools.partial(jax.jit, static_argnames=("cfg",), compiler_options=_RUN_ONCE)
 def _diagnose_batch(z, data, *, cfg):
-    """Residuals, prediction errors, linear parameters and Kaufman's Jacobian at z ``[runs, P]``
-    (:func:`_linearization`). Kaufman's Jacobian J = (I - P_Phi) dt/dz gives the Cramér-Rao
+    """Residuals, Kaufman's Jacobian, linear parameters and prediction errors at z ``[runs, P]``
+    (:func:`_linearization`, per run). Kaufman's Jacobian J = (I - P_Phi) dt/dz gives the Cramér-Rao
     bound of the nonlinear parameters with the linear ones (x0, bias) estimated beside them:
     (JᵀJ)⁻¹ is the Schur complement of the joint information. The exact (Golub-Pereyra)
     Jacobian of the projected residual adds a term in the range of Phi, proportional to the
     residual, which would only shrink the bound."""
-    one = lambda lane: (lambda r, J, beta, errors: (r, errors, beta, J))(*_linearization(*lane, cfg))
-    return _chunked_map(one, (z, data), lane_chunk(data["weight"].shape[-1]))
+    return _chunked_map(lambda lane: _linearization(*lane, cfg), (z, data), lane_chunk(data["weight"].shape[-1]))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1492,7 +1491,7 @@ def fit_oe(
     start_converged = finite & (code == _RESULT_NAMES.index("successful"))
     converged = start_converged[rows, best]
     with float64():
-        residual, simulation_error, beta, jac_z = (np.asarray(v) for v in _diagnose_batch(
+        residual, jac_z, beta, simulation_error = (np.asarray(v) for v in _diagnose_batch(
             jnp.asarray(np.where(np.isfinite(z_best), z_best, 0.0)), jdata, cfg=cfg))
     return _assemble(runs, cfg, data, z_best, cost_best, code_best, steps[rows, best], cost, start_converged, steps,
                      delays, converged,
