@@ -8,8 +8,10 @@ per structure (model, hold, noise model, loop) and data shape.
 
 from __future__ import annotations
 
+import concurrent.futures
 import functools
 import math
+import os
 from dataclasses import dataclass, field
 
 import jax
@@ -684,24 +686,51 @@ def _device_list(devices):
     return listed
 
 
-def _solve_in_calls(devices, starts, data, runs_per_call, progress, **settings):
+def _solve_in_calls(devices, starts, data, runs_per_call, progress, threads, **settings):
     """:func:`_solve_on` over consecutive groups of ``runs_per_call`` runs (the last one padded
-    by repeating its last run, so every call has the same shapes and one compilation),
-    calling ``progress(done, total)`` after each group."""
+    by repeating its last run, so every call has the same shapes and one compilation), up to
+    ``threads`` groups at a time, each from its own thread, calling ``progress(done, total)``
+    after each group, in order."""
     total = starts.shape[0]
     if runs_per_call is None or runs_per_call >= total:
         out = _solve_on(devices, starts, data, **settings)
         if progress is not None:
             progress(total, total)
         return out
-    parts = []
-    for first in range(0, total, runs_per_call):
+
+    def solve(first):
         index = np.minimum(np.arange(first, first + runs_per_call), total - 1)
-        out = _solve_on(devices, starts[index], {k: v[index] for k, v in data.items()}, **settings)
-        parts.append(tuple(v[: min(runs_per_call, total - first)] for v in out))
-        if progress is not None:
-            progress(min(first + runs_per_call, total), total)
+        with float64():
+            out = _solve_on(devices, starts[index], {k: v[index] for k, v in data.items()}, **settings)
+        return tuple(v[: min(runs_per_call, total - first)] for v in out)
+
+    firsts = range(0, total, runs_per_call)
+    with concurrent.futures.ThreadPoolExecutor(max_workers=threads, thread_name_prefix="pvid_jax-solve") as pool:
+        groups = [pool.submit(solve, first) for first in firsts]
+        parts = []
+        for first, group in zip(firsts, groups):
+            parts.append(group.result())
+            if progress is not None:
+                progress(min(first + runs_per_call, total), total)
     return tuple(np.concatenate(column) for column in zip(*parts))
+
+
+def _solver_threads(threads, devices, runs: int) -> int:
+    """Groups of runs solved at once, each from its own thread: ``threads``, or by default, on
+    a CPU, its cores (one XLA program keeps about one core busy: the clean campaign's lane
+    pool took 5.0-5.5 s as one call, 3.5-3.6 s as two halves from two threads on 2 cores);
+    one on other devices and with ``devices`` (the devices run their shards concurrently)."""
+    if threads is None:
+        available = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+        threads = available if devices is None and jax.default_backend() == "cpu" else 1
+    return max(1, min(int(threads), runs))
+
+
+def _runs_layout(devices, runs):
+    """The one-axis mesh over ``devices``, the runs' sharding on it, and the padding (repeats
+    of the last run) that makes the runs a multiple of the devices."""
+    mesh = jax.sharding.Mesh(np.array(devices), ("runs",))
+    return mesh, jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("runs")), (-runs) % len(devices)
 
 
 def _solve_on(devices, starts, data, **settings):
@@ -711,19 +740,52 @@ def _solve_on(devices, starts, data, **settings):
     from jax.experimental import multihost_utils
 
     runs = starts.shape[0]
-    mesh = jax.sharding.Mesh(np.array(devices), ("runs",))
-    pad = (-runs) % len(devices)  # repeat the last run; its copies are dropped below
+    mesh, sharding, pad = _runs_layout(devices, runs)
 
     def global_array(x):
         x = np.asarray(x)
         x = np.concatenate([x, np.repeat(x[-1:], pad, axis=0)]) if pad else x
-        sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("runs"))
         return jax.make_array_from_callback(x.shape, sharding, lambda index: x[index])
 
     out = _solve_sharded(global_array(starts), {k: global_array(v) for k, v in data.items()}, mesh=mesh, **settings)
     if jax.process_count() > 1:
         out = multihost_utils.process_allgather(out, tiled=True)
     return tuple(np.asarray(v)[:runs] for v in out)
+
+
+def _solver_signature(devices, starts_shape, data, runs_per_call, **settings):
+    """``(jitted, abstract arguments, keywords)`` of the solver calls :func:`_solve_in_calls`
+    makes for starts of ``starts_shape`` and ``data`` (arrays or their shapes)."""
+    runs = starts_shape[0] if runs_per_call is None else min(runs_per_call, starts_shape[0])
+    if devices is None:
+        spec = lambda shape, dtype: jax.ShapeDtypeStruct((runs,) + tuple(shape[1:]), dtype)
+        jitted = _solve_batch
+    else:
+        mesh, sharding, pad = _runs_layout(devices, runs)
+        spec = lambda shape, dtype: jax.ShapeDtypeStruct((runs + pad,) + tuple(shape[1:]), dtype, sharding=sharding)
+        jitted, settings = _solve_sharded, dict(settings, mesh=mesh)
+    args = (spec(starts_shape, np.float64), {k: spec(v.shape, v.dtype) for k, v in data.items()})
+    return jitted, args, settings
+
+
+def _compile_ahead(jobs):
+    """Compile ``(jitted, abstract arguments, keywords)`` jobs one after another in a background
+    thread while the caller goes on (XLA compiles without holding the GIL). The programs land
+    in JAX's own cache, where the calls find them. Returns one future per job: wait on a job's
+    future before its call, or the call compiles it a second time. A job that fails is left
+    for its call to raise, with the caller's traceback."""
+
+    def compile_one(jitted, args, kwargs):
+        try:
+            with float64():
+                jitted.lower(*args, **kwargs).compile()
+        except Exception:  # noqa: BLE001 - the call raises it again, where the user sees it
+            pass
+
+    executor = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="pvid_jax-compile")
+    futures = [executor.submit(compile_one, *job) for job in jobs]
+    executor.shutdown(wait=False)
+    return futures
 
 
 @functools.partial(jax.jit, static_argnames=("cfg",), compiler_options=_RUN_ONCE)
@@ -1323,6 +1385,7 @@ def fit_oe(
     atol: float = 1e-10,
     loop_pade_order: int = LOOP_PADE_ORDER,
     devices=None,
+    threads: int | None = None,
     runs_per_call: int | None = None,
     progress=None,
 ) -> OEFit:
@@ -1412,9 +1475,14 @@ def fit_oe(
             ``jax.sharding`` (a one-axis mesh and ``shard_map``), padded to a multiple of
             their number. Under ``jax.distributed`` pass the global ``jax.devices()`` and
             call ``fit_oe`` with the same runs in every process. Results do not depend on it.
+        threads: solve this many groups of runs at once, each from its own thread. None: on a
+            CPU (with ``devices=None``), one per core, since one XLA program keeps about one
+            core busy (the noise-free 43-run campaign on 2 cores: 1.4-1.5 times faster); else
+            1. Results do not depend on it.
         runs_per_call: fit the runs in consecutive groups of this many (one compilation;
-            the same results as one call). None: all at once, or groups of about four lane
-            groups when ``progress`` is given.
+            the same results as one call). None: ``threads`` equal groups (all at once with
+            one thread), or a multiple of ``threads`` groups of at most about four lane groups
+            each when ``progress`` is given.
         progress: None, or a callable ``progress(done_runs, total_runs)`` called after each
             group (the ``pvid`` command uses it for its progress line).
 
@@ -1442,6 +1510,8 @@ def fit_oe(
         raise ValueError(f"starts must be a whole number >= 1; got {starts!r}")
     if runs_per_call is not None and (int(runs_per_call) != runs_per_call or runs_per_call < 1):
         raise ValueError(f"runs_per_call must be a whole number >= 1; got {runs_per_call!r}")
+    if threads is not None and (int(threads) != threads or threads < 1):
+        raise ValueError(f"threads must be a whole number >= 1; got {threads!r}")
     if not (0 < delay_range[0] <= delay_range[1]):
         raise ValueError(f"delay_range must be (low, high) s with 0 < low <= high; got {delay_range!r}")
     plant_key = None
@@ -1463,17 +1533,35 @@ def fit_oe(
             raise DataError(f"run {name!r}: {length} samples leave too few after a burn-in of {burn_in_samples} "
                             f"for {cfg.n_params} parameters")
     data = _prepare_data(runs, cfg, burn_in_samples)
-    z0, fallback, delays = _initial_estimates(runs, cfg, init=init, starts=int(starts), delay_range=delay_range,
-                                              init_entry=init_entry)
-    if runs_per_call is None and progress is not None:
-        runs_per_call = max(1, 4 * lane_chunk(runs.n_samples) // int(starts))
+    threads = _solver_threads(threads, device_list, runs.n_runs)
+    if runs_per_call is None:
+        # with progress, groups of about four lane groups
+        most = max(1, 4 * lane_chunk(runs.n_samples) // int(starts)) if progress is not None else runs.n_runs
+        groups = threads * -(-runs.n_runs // (threads * most))  # a multiple of the threads
+        runs_per_call = -(-runs.n_runs // groups)
+    settings = dict(cfg=cfg, solver=solver, max_steps=int(max_steps), cost_tol=float(cost_tol), rtol=float(rtol),
+                    atol=float(atol))
+    z_spec = jax.ShapeDtypeStruct((runs.n_runs, cfg.n_params), np.float64)
+    # Compiled while the start fit runs. Clean campaign, first call minus a repeat, alternating
+    # processes: 9.5-11.6 s -> 7.1-7.5 s.
+    ahead = _compile_ahead([
+        _solver_signature(device_list, (runs.n_runs, int(starts), 2, cfg.n_params), data, runs_per_call, **settings),
+        (_diagnose_batch, (z_spec, data), dict(cfg=cfg)),
+        (_physical_batch, (z_spec,), dict(model=cfg.model, noise=cfg.noise))])
+    solver_ready, diagnosis_ready, physical_ready = ahead
+    try:
+        z0, fallback, delays = _initial_estimates(runs, cfg, init=init, starts=int(starts), delay_range=delay_range,
+                                                  init_entry=init_entry)
+    except BaseException:
+        for job in ahead:
+            job.cancel()
+        raise
+    solver_ready.result()
     with float64():
-        jdata = {k: jnp.asarray(v) for k, v in data.items()}
         # A start the data cannot simulate (the frequency-domain fit can push a mode the input
         # never excites to an absurd value) is replaced by the model's default start.
-        z, cost, code, steps = _solve_in_calls(
-            device_list, np.stack([z0, fallback], axis=2), jdata, runs_per_call, progress, cfg=cfg, solver=solver,
-            max_steps=int(max_steps), cost_tol=float(cost_tol), rtol=float(rtol), atol=float(atol))
+        z, cost, code, steps = _solve_in_calls(device_list, np.stack([z0, fallback], axis=2), data, runs_per_call,
+                                               progress, threads, **settings)
     finite = np.isfinite(cost) & np.all(np.isfinite(z), axis=-1)
     represented = _delay_represented(cfg, z)
     within = _delay_within_burn_in(cfg, z, burn_in_samples * runs.dt)
@@ -1490,9 +1578,11 @@ def fit_oe(
     code_best = code[rows, best]
     start_converged = finite & (code == _RESULT_NAMES.index("successful"))
     converged = start_converged[rows, best]
+    diagnosis_ready.result()
+    physical_ready.result()
     with float64():
         residual, jac_z, beta, simulation_error = (np.asarray(v) for v in _diagnose_batch(
-            jnp.asarray(np.where(np.isfinite(z_best), z_best, 0.0)), jdata, cfg=cfg))
+            jnp.asarray(np.where(np.isfinite(z_best), z_best, 0.0)), data, cfg=cfg))
     return _assemble(runs, cfg, data, z_best, cost_best, code_best, steps[rows, best], cost, start_converged, steps,
                      delays, converged,
                      residual, simulation_error, beta, jac_z,

@@ -1,5 +1,8 @@
 """The continuous-delay output-error estimator against simulation truth."""
 
+import threading
+
+import jax
 import numpy as np
 import pytest
 
@@ -278,15 +281,47 @@ def test_noise_polynomials_recover_a_known_arma_output_noise():
     np.testing.assert_allclose(fit.params["wc"], 2.0, rtol=2e-2)
 
 
-def test_runs_in_groups_equal_one_call_and_report_progress():
+def test_runs_in_groups_and_threads_equal_one_call_and_report_progress():
     runs = _crossover_runs(2.0, 0.2083, seeds=[1, 2, 3])
-    whole = fit_oe(runs, model="crossover", starts=2)
+    whole = fit_oe(runs, model="crossover", starts=2, threads=1)
     calls = []
-    grouped = fit_oe(runs, model="crossover", starts=2, runs_per_call=2, progress=lambda *a: calls.append(a))
-    assert calls == [(2, 3), (3, 3)]
-    np.testing.assert_allclose(grouped.tau, whole.tau, rtol=1e-9)
-    np.testing.assert_allclose(grouped.params["wc"], whole.params["wc"], rtol=1e-9)
-    np.testing.assert_array_equal(grouped.n_steps, whole.n_steps)
+    grouped = fit_oe(runs, model="crossover", starts=2, runs_per_call=2, threads=2,
+                     progress=lambda *a: calls.append(a))
+    assert calls == [(2, 3), (3, 3)]  # in order, whichever group finishes first
+    one_each = fit_oe(runs, model="crossover", starts=2, threads=3)
+    for fit in (grouped, one_each):
+        np.testing.assert_allclose(fit.tau, whole.tau, rtol=1e-9)
+        np.testing.assert_allclose(fit.params["wc"], whole.params["wc"], rtol=1e-9)
+        np.testing.assert_array_equal(fit.n_steps, whole.n_steps)
+
+
+@pytest.mark.parametrize("keyword, value", [("threads", 0), ("threads", 1.5), ("runs_per_call", 0)])
+def test_bad_group_settings_are_refused(keyword, value):
+    with pytest.raises(ValueError, match=f"{keyword} must be a whole number >= 1; got {value}"):
+        fit_oe(_crossover_runs(2.0, 0.2, seeds=[1]), model="crossover", **{keyword: value})
+
+
+def test_a_first_fit_compiles_its_programs_once_and_ahead():
+    # The solver, the diagnosis and the parameter conversion are compiled in a background
+    # thread while the start fit runs (oe._compile_ahead). A call whose signature differs from
+    # the one compiled ahead would compile its program a second time, in the caller's thread.
+    # The solver's and the diagnosis's shapes (517 samples) are this test's own.
+    compiled = []
+
+    def listener(event, duration, **kwargs):
+        if event == "/jax/core/compile/backend_compile_duration":
+            compiled.append((kwargs.get("fun_name"), threading.current_thread().name.split("_")[0]))
+
+    jax.monitoring.register_event_duration_secs_listener(listener)
+    try:
+        fit = fit_oe(_crossover_runs(2.0, 0.2, seeds=[8, 9, 10], n_samples=517), model="crossover", starts=3)
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listener)
+    threads = lambda name: [thread for fun, thread in compiled if fun == name]
+    assert threads("jit(_solve_lanes)") == ["pvid"], compiled
+    assert threads("jit(_diagnose_batch)") == ["pvid"], compiled
+    assert threads("jit(_physical_batch)") in ([], ["pvid"]), compiled  # its shapes do not involve the samples
+    np.testing.assert_allclose(fit.params["wc"], 2.0, rtol=1e-3)
 
 
 def test_new_data_of_the_same_shape_does_not_recompile():

@@ -14,9 +14,13 @@ import numpy as np
 
 SCRIPT = textwrap.dedent(
     """
-    import json, jax, numpy as np
+    import collections, json, threading, jax, numpy as np
     from pvid_jax import fit_oe, synthetic
     assert len(jax.devices()) == 2, jax.devices()
+    compiled = collections.Counter()
+    jax.monitoring.register_event_duration_secs_listener(
+        lambda event, duration, **kw: compiled.update([(kw.get("fun_name"), threading.current_thread().name)])
+        if event == "/jax/core/compile/backend_compile_duration" else None)
     runs = synthetic.seed_loop(noise="white", n_runs=3, seed=4)  # 3 runs: one padded copy
     kw = dict(model="crossover", starts=2, max_steps=40)
     single = fit_oe(runs, **kw)
@@ -24,7 +28,7 @@ SCRIPT = textwrap.dedent(
     print(json.dumps({"single": {k: v.tolist() for k, v in single.params.items()},
                       "sharded": {k: v.tolist() for k, v in sharded.params.items()},
                       "steps": [single.n_steps.tolist(), sharded.n_steps.tolist()],
-                      "devices": sharded.settings["devices"]}))
+                      "devices": sharded.settings["devices"], "compiled": [[*key, n] for key, n in compiled.items()]}))
     """
 )
 
@@ -36,5 +40,10 @@ def test_sharded_fit_equals_single_device_fit():
     out = json.loads(done.stdout.strip().splitlines()[-1])
     assert out["devices"] == 2
     assert out["steps"][0] == out["steps"][1]
+    # each solver compiled once, ahead, in the background thread (oe._compile_ahead): the
+    # sharded call found its program there
+    for name in ("jit(_solve_lanes)", "jit(_solve_sharded)", "jit(_diagnose_batch)"):
+        threads = [(thread.split("_")[0], n) for fun, thread, n in out["compiled"] if fun == name]
+        assert threads == [("pvid", 1)], (name, out["compiled"])
     for name, values in out["single"].items():
         np.testing.assert_allclose(out["sharded"][name], values, rtol=1e-9, err_msg=name)
