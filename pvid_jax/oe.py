@@ -9,6 +9,7 @@ per structure (model, hold, noise model, loop) and data shape.
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import functools
 import math
 import os
@@ -705,13 +706,18 @@ def _solve_in_calls(devices, starts, data, runs_per_call, progress, threads, **s
         return tuple(v[: min(runs_per_call, total - first)] for v in out)
 
     firsts = range(0, total, runs_per_call)
-    with concurrent.futures.ThreadPoolExecutor(max_workers=threads, thread_name_prefix="pvid_jax-solve") as pool:
+    pool = concurrent.futures.ThreadPoolExecutor(max_workers=threads, thread_name_prefix="pvid_jax-solve")
+    try:
         groups = [pool.submit(solve, first) for first in firsts]
         parts = []
         for first, group in zip(firsts, groups):
             parts.append(group.result())
             if progress is not None:
                 progress(min(first + runs_per_call, total), total)
+    except BaseException:  # a failing group, progress callback or Ctrl-C: drop the waiting groups
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown()
     return tuple(np.concatenate(column) for column in zip(*parts))
 
 
@@ -720,9 +726,13 @@ def _solver_threads(threads, devices, runs: int) -> int:
     a CPU, its cores (one XLA program keeps about one core busy: the clean campaign's lane
     pool took 5.0-5.5 s as one call, 3.5-3.6 s as two halves from two threads on 2 cores);
     one on other devices and with ``devices`` (the devices run their shards concurrently)."""
+    if devices is not None:
+        if threads not in (None, 1):  # sharded calls (and their collectives) must come in one order
+            raise ValueError(f"threads={threads!r} with devices: the devices already solve their shards at once")
+        return 1
     if threads is None:
         available = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-        threads = available if devices is None and jax.default_backend() == "cpu" else 1
+        threads = available if jax.default_backend() == "cpu" else 1
     return max(1, min(int(threads), runs))
 
 
@@ -786,6 +796,19 @@ def _compile_ahead(jobs):
     futures = [executor.submit(compile_one, *job) for job in jobs]
     executor.shutdown(wait=False)
     return futures
+
+
+@contextlib.contextmanager
+def _compiling_ahead(jobs):
+    """:func:`_compile_ahead` for the enclosed block; if the block raises, the jobs not yet
+    started are cancelled (one already compiling runs to its end)."""
+    futures = _compile_ahead(jobs)
+    try:
+        yield futures
+    except BaseException:
+        for job in futures:
+            job.cancel()
+        raise
 
 
 @functools.partial(jax.jit, static_argnames=("cfg",), compiler_options=_RUN_ONCE)
@@ -1477,8 +1500,10 @@ def fit_oe(
             call ``fit_oe`` with the same runs in every process. Results do not depend on it.
         threads: solve this many groups of runs at once, each from its own thread. None: on a
             CPU (with ``devices=None``), one per core, since one XLA program keeps about one
-            core busy (the noise-free 43-run campaign on 2 cores: 1.4-1.5 times faster); else
-            1. Results do not depend on it.
+            core busy (the noise-free 43-run campaign on 2 cores: 1.4-1.7 times faster); else
+            1 (and only 1 with ``devices``). Results do not depend on it. The threads run on
+            JAX's default device: a ``jax.default_device(...)`` block around the call does not
+            reach them (pass ``devices`` instead).
         runs_per_call: fit the runs in consecutive groups of this many (one compilation;
             the same results as one call). None: ``threads`` equal groups (all at once with
             one thread), or a multiple of ``threads`` groups of at most about four lane groups
@@ -1544,54 +1569,49 @@ def fit_oe(
     z_spec = jax.ShapeDtypeStruct((runs.n_runs, cfg.n_params), np.float64)
     # Compiled while the start fit runs. Clean campaign, first call minus a repeat, alternating
     # processes: 9.5-11.6 s -> 7.1-7.5 s.
-    ahead = _compile_ahead([
-        _solver_signature(device_list, (runs.n_runs, int(starts), 2, cfg.n_params), data, runs_per_call, **settings),
-        (_diagnose_batch, (z_spec, data), dict(cfg=cfg)),
-        (_physical_batch, (z_spec,), dict(model=cfg.model, noise=cfg.noise))])
-    solver_ready, diagnosis_ready, physical_ready = ahead
-    try:
+    jobs = [_solver_signature(device_list, (runs.n_runs, int(starts), 2, cfg.n_params), data, runs_per_call,
+                              **settings),
+            (_diagnose_batch, (z_spec, data), dict(cfg=cfg)),
+            (_physical_batch, (z_spec,), dict(model=cfg.model, noise=cfg.noise))]
+    with _compiling_ahead(jobs) as (solver_ready, diagnosis_ready, physical_ready):
         z0, fallback, delays = _initial_estimates(runs, cfg, init=init, starts=int(starts), delay_range=delay_range,
                                                   init_entry=init_entry)
-    except BaseException:
-        for job in ahead:
-            job.cancel()
-        raise
-    solver_ready.result()
-    with float64():
-        # A start the data cannot simulate (the frequency-domain fit can push a mode the input
-        # never excites to an absurd value) is replaced by the model's default start.
-        z, cost, code, steps = _solve_in_calls(device_list, np.stack([z0, fallback], axis=2), data, runs_per_call,
-                                               progress, threads, **settings)
-    finite = np.isfinite(cost) & np.all(np.isfinite(z), axis=-1)
-    represented = _delay_represented(cfg, z)
-    within = _delay_within_burn_in(cfg, z, burn_in_samples * runs.dt)
-    valid = represented & within
-    # the best start with a valid delay; the best of all where none has one (then flagged)
-    usable = finite & (valid | ~np.any(finite & valid, axis=1, keepdims=True))
-    ranked = np.where(usable, cost, np.inf)
-    best = np.argmin(ranked, axis=1)
-    rows = np.arange(runs.n_runs)
-    code = np.where(represented, code, _RESULT_NAMES.index("delay_beyond_pade_range"))
-    code = np.where(within, code, _RESULT_NAMES.index("delay_beyond_burn_in"))
-    z_best = z[rows, best]
-    cost_best = cost[rows, best]
-    code_best = code[rows, best]
-    start_converged = finite & (code == _RESULT_NAMES.index("successful"))
-    converged = start_converged[rows, best]
-    diagnosis_ready.result()
-    physical_ready.result()
-    with float64():
-        residual, jac_z, beta, simulation_error = (np.asarray(v) for v in _diagnose_batch(
-            jnp.asarray(np.where(np.isfinite(z_best), z_best, 0.0)), data, cfg=cfg))
-    return _assemble(runs, cfg, data, z_best, cost_best, code_best, steps[rows, best], cost, start_converged, steps,
-                     delays, converged,
-                     residual, simulation_error, beta, jac_z,
-                     settings=dict(delay=delay, noise_model=noise_model, init=init if isinstance(init, str) else "dict",
-                                   starts=int(starts), closed_loop=bool(closed_loop), forcing_enters=forcing_enters,
-                                   solver=solver, max_steps=int(max_steps), cost_tol=float(cost_tol),
-                                   burn_in_samples=burn_in_samples,
-                                   init_entry=init_entry, loop_pade_order=int(loop_pade_order),
-                                   devices=None if device_list is None else len(device_list)))
+        solver_ready.result()
+        with float64():
+            # A start the data cannot simulate (the frequency-domain fit can push a mode the input
+            # never excites to an absurd value) is replaced by the model's default start.
+            z, cost, code, steps = _solve_in_calls(device_list, np.stack([z0, fallback], axis=2), data, runs_per_call,
+                                                   progress, threads, **settings)
+        finite = np.isfinite(cost) & np.all(np.isfinite(z), axis=-1)
+        represented = _delay_represented(cfg, z)
+        within = _delay_within_burn_in(cfg, z, burn_in_samples * runs.dt)
+        valid = represented & within
+        # the best start with a valid delay; the best of all where none has one (then flagged)
+        usable = finite & (valid | ~np.any(finite & valid, axis=1, keepdims=True))
+        ranked = np.where(usable, cost, np.inf)
+        best = np.argmin(ranked, axis=1)
+        rows = np.arange(runs.n_runs)
+        code = np.where(represented, code, _RESULT_NAMES.index("delay_beyond_pade_range"))
+        code = np.where(within, code, _RESULT_NAMES.index("delay_beyond_burn_in"))
+        z_best = z[rows, best]
+        cost_best = cost[rows, best]
+        code_best = code[rows, best]
+        start_converged = finite & (code == _RESULT_NAMES.index("successful"))
+        converged = start_converged[rows, best]
+        diagnosis_ready.result()
+        physical_ready.result()
+        with float64():
+            residual, jac_z, beta, simulation_error = (np.asarray(v) for v in _diagnose_batch(
+                jnp.asarray(np.where(np.isfinite(z_best), z_best, 0.0)), data, cfg=cfg))
+        return _assemble(runs, cfg, data, z_best, cost_best, code_best, steps[rows, best], cost, start_converged, steps,
+                         delays, converged,
+                         residual, simulation_error, beta, jac_z,
+                         settings=dict(delay=delay, noise_model=noise_model, init=init if isinstance(init, str) else "dict",
+                                       starts=int(starts), closed_loop=bool(closed_loop), forcing_enters=forcing_enters,
+                                       solver=solver, max_steps=int(max_steps), cost_tol=float(cost_tol),
+                                       burn_in_samples=burn_in_samples,
+                                       init_entry=init_entry, loop_pade_order=int(loop_pade_order),
+                                       devices=None if device_list is None else len(device_list)))
 
 
 def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs, start_converged, start_steps, delays,

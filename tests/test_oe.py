@@ -310,7 +310,7 @@ def test_a_first_fit_compiles_its_programs_once_and_ahead():
 
     def listener(event, duration, **kwargs):
         if event == "/jax/core/compile/backend_compile_duration":
-            compiled.append((kwargs.get("fun_name"), threading.current_thread().name.split("_")[0]))
+            compiled.append((kwargs.get("fun_name"), threading.current_thread().name.rsplit("_", 1)[0]))
 
     jax.monitoring.register_event_duration_secs_listener(listener)
     try:
@@ -318,9 +318,9 @@ def test_a_first_fit_compiles_its_programs_once_and_ahead():
     finally:
         jax.monitoring.unregister_event_duration_listener(listener)
     threads = lambda name: [thread for fun, thread in compiled if fun == name]
-    assert threads("jit(_solve_lanes)") == ["pvid"], compiled
-    assert threads("jit(_diagnose_batch)") == ["pvid"], compiled
-    assert threads("jit(_physical_batch)") in ([], ["pvid"]), compiled  # its shapes do not involve the samples
+    assert threads("jit(_solve_lanes)") == ["pvid_jax-compile"], compiled
+    assert threads("jit(_diagnose_batch)") == ["pvid_jax-compile"], compiled
+    assert threads("jit(_physical_batch)") in ([], ["pvid_jax-compile"]), compiled  # its shapes do not involve the samples
     np.testing.assert_allclose(fit.params["wc"], 2.0, rtol=1e-3)
 
 
@@ -442,3 +442,23 @@ def test_a_delay_longer_than_the_burn_in_is_flagged(burn_in, flagged):
     assert (fit.result[0] == "delay_beyond_burn_in") is flagged
     if not flagged:
         assert fit.tau[0] == pytest.approx(1.0, abs=1e-3)
+
+
+def test_threads_with_devices_are_refused():
+    # sharded calls (and, across processes, their collectives) must come in one order
+    with pytest.raises(ValueError, match="threads=2 with devices"):
+        fit_oe(_crossover_runs(2.0, 0.2, seeds=[1]), model="crossover", devices=1, threads=2)
+
+
+def test_a_failing_progress_callback_stops_the_fit():
+    # the error reaches the caller after the first group; the groups still waiting are dropped
+    calls = []
+
+    def progress(done, total):
+        calls.append(done)
+        raise RuntimeError("stop here")
+
+    with pytest.raises(RuntimeError, match="stop here"):
+        fit_oe(_crossover_runs(2.0, 0.2, seeds=[1, 2, 3, 4]), model="crossover", starts=2, runs_per_call=1,
+               threads=1, progress=progress)
+    assert calls == [1]

@@ -43,7 +43,7 @@ def test_sharded_fit_equals_single_device_fit():
     # each solver compiled once, ahead, in the background thread (oe._compile_ahead): the
     # sharded call found its program there
     for name in ("jit(_solve_lanes)", "jit(_solve_sharded)", "jit(_diagnose_batch)"):
-        threads = [(thread.split("_")[0], n) for fun, thread, n in out["compiled"] if fun == name]
-        assert threads == [("pvid", 1)], (name, out["compiled"])
+        threads = [(thread.rsplit("_", 1)[0], n) for fun, thread, n in out["compiled"] if fun == name]
+        assert threads == [("pvid_jax-compile", 1)], (name, out["compiled"])
     for name, values in out["single"].items():
         np.testing.assert_allclose(out["sharded"][name], values, rtol=1e-9, err_msg=name)
