@@ -778,12 +778,14 @@ def _solver_signature(devices, starts_shape, data, runs_per_call, **settings):
     return jitted, args, settings
 
 
-def _compile_ahead(jobs):
+@contextlib.contextmanager
+def _compiling_ahead(jobs):
     """Compile ``(jitted, abstract arguments, keywords)`` jobs one after another in a background
-    thread while the caller goes on (XLA compiles without holding the GIL). The programs land
-    in JAX's own cache, where the calls find them. Returns one future per job: wait on a job's
-    future before its call, or the call compiles it a second time. A job that fails is left
-    for its call to raise, with the caller's traceback."""
+    thread while the enclosed block goes on (XLA compiles without holding the GIL). The
+    programs land in JAX's own cache, where the calls find them. Yields one future per job:
+    wait on a job's future before its call, or the call compiles it a second time. A job that
+    fails is left for its call to raise, with the caller's traceback. If the block raises, the
+    jobs not yet started are cancelled (one already compiling runs to its end)."""
 
     def compile_one(jitted, args, kwargs):
         try:
@@ -795,14 +797,6 @@ def _compile_ahead(jobs):
     executor = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="pvid_jax-compile")
     futures = [executor.submit(compile_one, *job) for job in jobs]
     executor.shutdown(wait=False)
-    return futures
-
-
-@contextlib.contextmanager
-def _compiling_ahead(jobs):
-    """:func:`_compile_ahead` for the enclosed block; if the block raises, the jobs not yet
-    started are cancelled (one already compiling runs to its end)."""
-    futures = _compile_ahead(jobs)
     try:
         yield futures
     except BaseException:
@@ -1582,36 +1576,40 @@ def fit_oe(
             # never excites to an absurd value) is replaced by the model's default start.
             z, cost, code, steps = _solve_in_calls(device_list, np.stack([z0, fallback], axis=2), data, runs_per_call,
                                                    progress, threads, **settings)
-        finite = np.isfinite(cost) & np.all(np.isfinite(z), axis=-1)
-        represented = _delay_represented(cfg, z)
-        within = _delay_within_burn_in(cfg, z, burn_in_samples * runs.dt)
-        valid = represented & within
-        # the best start with a valid delay; the best of all where none has one (then flagged)
-        usable = finite & (valid | ~np.any(finite & valid, axis=1, keepdims=True))
-        ranked = np.where(usable, cost, np.inf)
-        best = np.argmin(ranked, axis=1)
+        best, code, start_converged = _best_starts(cfg, z, cost, code, burn_in_samples * runs.dt)
         rows = np.arange(runs.n_runs)
-        code = np.where(represented, code, _RESULT_NAMES.index("delay_beyond_pade_range"))
-        code = np.where(within, code, _RESULT_NAMES.index("delay_beyond_burn_in"))
         z_best = z[rows, best]
         cost_best = cost[rows, best]
         code_best = code[rows, best]
-        start_converged = finite & (code == _RESULT_NAMES.index("successful"))
         converged = start_converged[rows, best]
         diagnosis_ready.result()
         physical_ready.result()
         with float64():
             residual, jac_z, beta, simulation_error = (np.asarray(v) for v in _diagnose_batch(
                 jnp.asarray(np.where(np.isfinite(z_best), z_best, 0.0)), data, cfg=cfg))
-        return _assemble(runs, cfg, data, z_best, cost_best, code_best, steps[rows, best], cost, start_converged, steps,
-                         delays, converged,
-                         residual, simulation_error, beta, jac_z,
-                         settings=dict(delay=delay, noise_model=noise_model, init=init if isinstance(init, str) else "dict",
-                                       starts=int(starts), closed_loop=bool(closed_loop), forcing_enters=forcing_enters,
-                                       solver=solver, max_steps=int(max_steps), cost_tol=float(cost_tol),
-                                       burn_in_samples=burn_in_samples,
-                                       init_entry=init_entry, loop_pade_order=int(loop_pade_order),
-                                       devices=None if device_list is None else len(device_list)))
+    return _assemble(runs, cfg, data, z_best, cost_best, code_best, steps[rows, best], cost, start_converged, steps,
+                     delays, converged,
+                     residual, simulation_error, beta, jac_z,
+                     settings=dict(delay=delay, noise_model=noise_model, init=init if isinstance(init, str) else "dict",
+                                   starts=int(starts), closed_loop=bool(closed_loop), forcing_enters=forcing_enters,
+                                   solver=solver, max_steps=int(max_steps), cost_tol=float(cost_tol),
+                                   burn_in_samples=burn_in_samples,
+                                   init_entry=init_entry, loop_pade_order=int(loop_pade_order),
+                                   devices=None if device_list is None else len(device_list)))
+
+
+def _best_starts(cfg: _Config, z, cost, code, burn_in: float):
+    """Per run, the best start with a valid delay (the best of all where none has one, then
+    flagged); the result codes per start with the delay checks; which starts converged."""
+    finite = np.isfinite(cost) & np.all(np.isfinite(z), axis=-1)
+    represented = _delay_represented(cfg, z)
+    within = _delay_within_burn_in(cfg, z, burn_in)
+    valid = represented & within
+    usable = finite & (valid | ~np.any(finite & valid, axis=1, keepdims=True))
+    best = np.argmin(np.where(usable, cost, np.inf), axis=1)
+    code = np.where(represented, code, _RESULT_NAMES.index("delay_beyond_pade_range"))
+    code = np.where(within, code, _RESULT_NAMES.index("delay_beyond_burn_in"))
+    return best, code, finite & (code == _RESULT_NAMES.index("successful"))
 
 
 def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs, start_converged, start_steps, delays,

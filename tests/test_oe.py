@@ -303,7 +303,7 @@ def test_bad_group_settings_are_refused(keyword, value):
 
 def test_a_first_fit_compiles_its_programs_once_and_ahead():
     # The solver, the diagnosis and the parameter conversion are compiled in a background
-    # thread while the start fit runs (oe._compile_ahead). A call whose signature differs from
+    # thread while the start fit runs (oe._compiling_ahead). A call whose signature differs from
     # the one compiled ahead would compile its program a second time, in the caller's thread.
     # The solver's and the diagnosis's shapes (517 samples) are this test's own.
     compiled = []

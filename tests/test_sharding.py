@@ -40,7 +40,7 @@ def test_sharded_fit_equals_single_device_fit():
     out = json.loads(done.stdout.strip().splitlines()[-1])
     assert out["devices"] == 2
     assert out["steps"][0] == out["steps"][1]
-    # each solver compiled once, ahead, in the background thread (oe._compile_ahead): the
+    # each solver compiled once, ahead, in the background thread (oe._compiling_ahead): the
     # sharded call found its program there
     for name in ("jit(_solve_lanes)", "jit(_solve_sharded)", "jit(_diagnose_batch)"):
         threads = [(thread.rsplit("_", 1)[0], n) for fun, thread, n in out["compiled"] if fun == name]
