@@ -1,32 +1,13 @@
-"""The continuous-delay output-error estimator against simulation truth."""
+"""The continuous-delay output-error estimator against simulation truth: accuracy, holds,
+solvers, starts and flags (the solver's mechanics are in test_oe_solver.py)."""
 
-import threading
-
-import jax
 import numpy as np
 import pytest
+from analytic import DT, crossover_runs
 
 from pvid_jax import synthetic
 from pvid_jax.models import get_model
-from pvid_jax.oe import _pade_phase_error_deg, _physical_batch, _solve_batch, fit_oe
-from pvid_jax.runs import stack_runs
-
-DT = 1.0 / 12.0
-
-
-def _crossover_runs(wc, tau, seeds, n_samples=600):
-    """y = wc/s e^{-tau s} u, written analytically for u a sum of sines (no simulation)."""
-    t = np.arange(n_samples) * DT
-    signals, truth = [], []
-    for seed in seeds:
-        rng = np.random.default_rng(seed)
-        omega = np.array([0.3, 0.8, 1.7, 3.1, 5.3])
-        amplitude, phase = rng.uniform(0.5, 1.0, omega.size), rng.uniform(0, 2 * np.pi, omega.size)
-        u = np.sum(amplitude[:, None] * np.sin(omega[:, None] * t + phase[:, None]), axis=0)
-        y = wc * np.sum((-amplitude / omega)[:, None] * np.cos(omega[:, None] * (t - tau) + phase[:, None]), axis=0)
-        signals.append({"input": u, "output": y + 0.3})  # an offset: the x0 / bias fit absorbs it
-        truth.append({"wc": wc, "tau": tau})
-    return stack_runs(signals, dt=DT, names=[f"r{s}" for s in seeds], conditions=["a"] * len(seeds), truth=truth)
+from pvid_jax.oe import _pade_phase_error_deg, _physical_batch, fit_oe
 
 
 def test_transform_jacobian_of_the_standard_errors_against_finite_differences():
@@ -122,7 +103,7 @@ def test_clean_campaign_precision_k_s():
 
 
 def test_fractional_delay_recovered_and_batch_equals_single():
-    runs = _crossover_runs(2.0, 0.2083, seeds=[1, 2, 3])
+    runs = crossover_runs(2.0, 0.2083, seeds=[1, 2, 3])
     batch = fit_oe(runs, model="crossover", starts=2)
     np.testing.assert_allclose(batch.params["wc"], 2.0, rtol=1e-4)
     np.testing.assert_allclose(batch.tau, 0.2083, atol=1e-4)  # 2.5 samples: not a whole number
@@ -132,266 +113,14 @@ def test_fractional_delay_recovered_and_batch_equals_single():
     np.testing.assert_allclose(alone.params["wc"][0], batch.params["wc"][1], rtol=1e-9)
 
 
-def test_geodesic_step_is_exact_for_a_quadratic_residual():
-    # r(z) = A z + b + ½ (zᵀ B_i z)_i has second directional derivative (vᵀ B_i v)_i. The
-    # accelerated step is v + a/2, a = -(JᵀJ + lam·D)⁻¹ Jᵀ (vᵀ B_i v)_i (Transtrum & Sethna),
-    # built here in NumPy. _geodesic_step takes the curvature from the last step s: exact
-    # when s is along v; a last step orthogonal to v (in the scaled metric) gives the plain step.
-    import jax
-
-    from pvid_jax.oe import _geodesic_step
-
-    rng = np.random.default_rng(0)
-    m, p, lam = 7, 3, 1e-2
-    A, b, z = rng.standard_normal((m, p)), rng.standard_normal(m), rng.standard_normal(p)
-    B = 0.3 * rng.standard_normal((m, p, p))
-    B = B + np.swapaxes(B, 1, 2)
-    residual = lambda x: A @ x + b + 0.5 * np.einsum("ipq,p,q->i", B, x, x)
-    J = A + np.einsum("ipq,q->ip", B, z)
-    r = residual(z)
-    H, g = J.T @ J, J.T @ r
-    scale = np.diag(H) + 1e-12 * np.max(np.diag(H)) + 1e-300
-    damped = H + lam * np.diag(scale) + 1e-14 * np.max(scale) * np.eye(p)
-    v = -np.linalg.solve(damped, g)
-    a = -np.linalg.solve(damped, J.T @ np.einsum("ipq,p,q->i", B, v, v))
-    ratio = np.linalg.norm(np.sqrt(scale) * a) / np.linalg.norm(np.sqrt(scale) * v)
-    assert 0.05 < ratio < 0.75  # accepted, and large enough to matter
-
-    def step(last_step):
-        curvature = 2.0 * (residual(z - last_step) - r + J @ last_step)
-        with jax.enable_x64(True):
-            return np.asarray(_geodesic_step((float(r @ r), H, g), J, lam, last_step, curvature))
-
-    np.testing.assert_allclose(step(-0.6 * v), v + 0.5 * a, rtol=1e-8)
-    across = rng.standard_normal(p)
-    across -= v * np.sum(scale * v * across) / np.sum(scale * v * v)
-    np.testing.assert_allclose(step(across), v, rtol=1e-8)
-
-
-@pytest.mark.parametrize("setting", ["plain", "arma:1,1", "pade:3", "closed-loop plant"])
-def test_solver_gradient_equals_finite_differences_of_the_projected_cost(setting):
-    # Variable projection: with x0 and the bias solved for, the gradient of Σr² is 2 Jᵀr for
-    # Kaufman's Jacobian. The solver differentiates one simulation from the fitted x0 per
-    # channel; the reference is central differences of the cost of _residual, which solves
-    # for x0 and the bias itself. "closed-loop plant": two channels (pilot output and error).
-    import jax
-    import jax.numpy as jnp
-
-    from pvid_jax import oe
-    from pvid_jax.models import rational_model
-
-    with_plant = setting == "closed-loop plant"
-    runs = synthetic.seed_loop(noise="white", seed=2, output="pilot" if with_plant else "vehicle")
-    model = (rational_model(0, 2) if with_plant else get_model("crossover-nm")).sampled_at(runs.dt)
-    cfg = oe._Config(model=model, hold="cubic", pade_order=3 if setting == "pade:3" else 0,
-                     noise=oe._noise.parse_noise_model("arma:1,1" if setting == "arma:1,1" else None),
-                     closed_loop=with_plant, forcing_enters="error",
-                     plant=((1.0,), (1.0, 0.0)) if with_plant else None,
-                     loop_pade_order=oe.LOOP_PADE_ORDER, dt=runs.dt, ridge=1e-9)
-    data = {k: v[0] for k, v in oe._prepare_data(runs, cfg, 12).items()}
-    start = dict(zip(model.param_names, (1.7, 9.0, 0.3, 0.17)))
-    with jax.enable_x64(True):
-        z = np.r_[model.to_unconstrained(start), np.full(cfg.n_params - cfg.n_model, 0.2)]
-        r, J = (np.asarray(v) for v in jax.jit(lambda x: oe._linearize(x, data, cfg))(z))
-        t, Phi = (np.asarray(v) for v in oe._system(jnp.asarray(z), data, cfg)[:2])
-        beta = np.asarray(oe._least_squares(jnp.asarray(Phi), cfg.ridge)(jnp.asarray(t)))  # the solver's split
-        held = jax.jit(lambda x: (lambda tp: tp[0] - tp[1] @ beta)(oe._system(x, data, cfg)[:2]))
-        cost = jax.jit(lambda x: jnp.sum(oe._residual(x, data, cfg) ** 2))
-        h = 1e-6
-        steps = h * np.eye(z.size)
-        fd_cost = np.array([(cost(z + e) - cost(z - e)) / (2 * h) for e in steps])
-        fd_held = np.stack([(held(z + e) - held(z - e)) / (2 * h) for e in steps], axis=1)
-    assert np.max(np.abs(fd_cost)) > 1.0  # away from the optimum
-    np.testing.assert_allclose(2 * J.T @ r, fd_cost, rtol=1e-5, atol=1e-6 * np.max(np.abs(fd_cost)))
-    # J itself: the errors' derivative at the fitted x0 and bias, off the columns' span (both
-    # projected by NumPy's least squares, exact off the span, where the step is decided)
-    off_span = lambda M: M - Phi @ np.linalg.lstsq(Phi, M, rcond=1e-12)[0]
-    np.testing.assert_allclose(off_span(J), off_span(fd_held), atol=1e-5 * np.max(np.abs(off_span(fd_held))))
-
-
-@pytest.mark.parametrize("noise_model", [None, "arma:1,1"])
-def test_cramer_rao_bound_is_the_joint_information_with_x0_and_bias(noise_model):
-    # The reported Cramér-Rao covariance of the model parameters must be the (z, z) block of
-    # s² (FᵀF)⁻¹ for the joint residual t(z) - Phi(z)·beta in (z, beta): x0 and the bias are
-    # estimated beside z, and their uncertainty widens z's. F by central differences in z at
-    # the fitted beta, and -Phi for beta; s² on M - P - n_linear degrees of freedom.
-    import jax
-    import jax.numpy as jnp
-
-    from pvid_jax import oe
-
-    runs = synthetic.seed_loop(noise="white", seed=2)
-    fit = fit_oe(runs, model="crossover-nm", starts=2, noise_model=noise_model)
-    model = fit.model
-    cfg = oe._Config(model=model, hold="cubic", pade_order=0, noise=oe._noise.parse_noise_model(noise_model),
-                     closed_loop=False, forcing_enters="error", plant=None, loop_pade_order=oe.LOOP_PADE_ORDER,
-                     dt=runs.dt, ridge=1e-9)
-    data = {k: jnp.asarray(v[0]) for k, v in oe._prepare_data(runs, cfg, fit.settings["burn_in_samples"]).items()}
-    with jax.enable_x64(True):
-        physical = {n: float(fit.params[n][0]) for n in model.param_names}
-        z = np.asarray(model.to_unconstrained(physical))
-        if noise_model is not None:
-            z = np.r_[z, oe._noise.step_down(fit.noise_D[0]), oe._noise.step_down(fit.noise_C[0])]
-        system = jax.jit(lambda x: oe._system(x, data, cfg)[:2])
-        t, Phi = (np.asarray(v) for v in system(jnp.asarray(z)))
-        beta = np.linalg.lstsq(Phi, t, rcond=None)[0]
-        joint = lambda x: (lambda tp: np.asarray(tp[0]) - np.asarray(tp[1]) @ beta)(system(jnp.asarray(x)))
-        h = 1e-6
-        D = np.stack([(joint(z + h * e) - joint(z - h * e)) / (2 * h) for e in np.eye(z.size)], axis=1)
-        transform = np.asarray(_physical_batch(z[None], model=model, noise=cfg.noise)[1][0])
-    residual = t - Phi @ beta
-    F = np.concatenate([D, -Phi], axis=1)
-    s2 = residual @ residual / (residual.size - z.size - Phi.shape[1])
-    block = (s2 * np.linalg.inv(F.T @ F))[: model.n_params, : model.n_params]
-    reference = transform @ block @ transform.T
-    np.testing.assert_allclose(fit.covariance_cramer_rao[0], reference, rtol=1e-4,
-                               atol=1e-6 * np.max(np.abs(np.diag(reference))))
-
-
-def test_plain_output_error_alone_equals_in_a_batch():
-    # Plain output error (noise_model=None) takes geodesic-accelerated steps; each lane's steps
-    # must still be its own: run 1 alone and among three agree, at the truth.
-    runs = _crossover_runs(2.0, 0.2083, seeds=[1, 2, 3])
-    batch = fit_oe(runs, model="crossover", starts=2, noise_model=None)
-    alone = fit_oe(runs.select([1]), model="crossover", starts=2, noise_model=None)
-    assert np.all(batch.converged) and alone.converged[0]
-    np.testing.assert_allclose(batch.tau, 0.2083, atol=1e-4)
-    np.testing.assert_allclose(batch.params["wc"], 2.0, rtol=1e-4)
-    np.testing.assert_allclose(alone.tau[0], batch.tau[1], rtol=1e-9)
-    np.testing.assert_allclose(alone.params["wc"][0], batch.params["wc"][1], rtol=1e-9)
-    # every start's own steps and end (both starts reach the same minimum here, so which one
-    # is kept, and with it n_steps, is a tie decided by rounding)
-    np.testing.assert_array_equal(alone.start_steps[0], batch.start_steps[1])
-    np.testing.assert_allclose(alone.start_costs[0], batch.start_costs[1], rtol=1e-9)
-
-
-def test_noise_polynomials_recover_a_known_arma_output_noise():
-    # Open loop (the input does not see the noise), so the noise model is identifiable alone:
-    # ARMA(1,1) noise made by scipy's lfilter, H(q) = (1 + 0.5 q^-1)/(1 - 0.8 q^-1), on 4 runs.
-    from scipy import signal
-
-    runs = _crossover_runs(2.0, 0.2083, seeds=[5, 6, 7, 8], n_samples=2400)
-    rng = np.random.default_rng(3)
-    for i in range(runs.n_runs):
-        runs.output[i] += 0.05 * signal.lfilter([1.0, 0.5], [1.0, -0.8], rng.standard_normal(runs.n_samples))
-    fit = fit_oe(runs, model="crossover", starts=2, noise_model="arma:1,1")
-    assert np.all(fit.converged)
-    np.testing.assert_allclose(fit.noise_C, np.tile([1.0, 0.5], (4, 1)), atol=0.06)  # s.e. ~0.02 at N = 2400
-    np.testing.assert_allclose(fit.noise_D, np.tile([1.0, -0.8], (4, 1)), atol=0.04)
-    np.testing.assert_allclose(fit.params["wc"], 2.0, rtol=2e-2)
-
-
-def test_runs_in_groups_and_threads_equal_one_call_and_report_progress():
-    runs = _crossover_runs(2.0, 0.2083, seeds=[1, 2, 3])
-    whole = fit_oe(runs, model="crossover", starts=2, threads=1)
-    calls = []
-    grouped = fit_oe(runs, model="crossover", starts=2, runs_per_call=2, threads=2,
-                     progress=lambda *a: calls.append(a))
-    assert calls == [(2, 3), (3, 3)]  # in order, whichever group finishes first
-    one_each = fit_oe(runs, model="crossover", starts=2, threads=3)
-    for fit in (grouped, one_each):
-        np.testing.assert_allclose(fit.tau, whole.tau, rtol=1e-9)
-        np.testing.assert_allclose(fit.params["wc"], whole.params["wc"], rtol=1e-9)
-        np.testing.assert_array_equal(fit.n_steps, whole.n_steps)
-
-
-@pytest.mark.parametrize("keyword, value", [("threads", 0), ("threads", 1.5), ("runs_per_call", 0)])
-def test_bad_group_settings_are_refused(keyword, value):
-    with pytest.raises(ValueError, match=f"{keyword} must be a whole number >= 1; got {value}"):
-        fit_oe(_crossover_runs(2.0, 0.2, seeds=[1]), model="crossover", **{keyword: value})
-
-
-def test_a_first_fit_compiles_its_programs_once_and_ahead():
-    # The solver, the diagnosis and the parameter conversion are compiled in a background
-    # thread while the start fit runs (oe._compiling_ahead). A call whose signature differs from
-    # the one compiled ahead would compile its program a second time, in the caller's thread.
-    # The solver's and the diagnosis's shapes (517 samples) are this test's own.
-    compiled = []
-
-    def listener(event, duration, **kwargs):
-        if event == "/jax/core/compile/backend_compile_duration":
-            compiled.append((kwargs.get("fun_name"), threading.current_thread().name.rsplit("_", 1)[0]))
-
-    jax.monitoring.register_event_duration_secs_listener(listener)
-    try:
-        fit = fit_oe(_crossover_runs(2.0, 0.2, seeds=[8, 9, 10], n_samples=517), model="crossover", starts=3)
-    finally:
-        jax.monitoring.unregister_event_duration_listener(listener)
-    threads = lambda name: [thread for fun, thread in compiled if fun == name]
-    assert threads("jit(_solve_lanes)") == ["pvid_jax-compile"], compiled
-    assert threads("jit(_diagnose_batch)") == ["pvid_jax-compile"], compiled
-    assert threads("jit(_physical_batch)") in ([], ["pvid_jax-compile"]), compiled  # its shapes do not involve the samples
-    np.testing.assert_allclose(fit.params["wc"], 2.0, rtol=1e-3)
-
-
-def test_new_data_of_the_same_shape_does_not_recompile():
-    first = _crossover_runs(1.5, 0.15, seeds=[4, 5])
-    second = _crossover_runs(2.5, 0.25, seeds=[6, 7])
-    fit_oe(first, model="crossover", starts=2)
-    compiled = _solve_batch._cache_size()
-    fit = fit_oe(second, model="crossover", starts=2)
-    assert _solve_batch._cache_size() == compiled
-    # the default noise model whitens the cubic hold's tiny interpolation error: 2e-4 measured
-    np.testing.assert_allclose(fit.params["wc"], 2.5, rtol=1e-3)
-
-
 def test_delay_identifiability_flag():
     # A 2.5-sample delay is identified; a zero delay (the truth here) is driven to the bound and flagged.
-    runs = _crossover_runs(2.0, 0.2083, seeds=[4, 5])
+    runs = crossover_runs(2.0, 0.2083, seeds=[4, 5])
     assert np.all(fit_oe(runs, model="crossover", starts=2).delay_identifiable)
-    zero = _crossover_runs(2.0, 0.0, seeds=[4, 5])
+    zero = crossover_runs(2.0, 0.0, seeds=[4, 5])
     fit = fit_oe(zero, model="crossover", starts=2)
     np.testing.assert_allclose(fit.tau, 0.0, atol=DT / 10)
     assert not np.any(fit.delay_identifiable)
-
-
-def test_a_start_that_cannot_be_simulated_is_replaced_by_the_default_start(monkeypatch):
-    # If the frequency-domain start fit leaves a start the data cannot simulate (here run 0's
-    # only start, gain e^800 = inf), the solver restarts that lane from the model's default
-    # start instead of giving up: the run still converges to the truth.
-    from pvid_jax import oe
-
-    fitted = oe._freq_fit_batch
-
-    def absurd_first_start(*args, **kwargs):
-        return fitted(*args, **kwargs).at[0, 0, 0].set(800.0)
-
-    monkeypatch.setattr(oe, "_freq_fit_batch", absurd_first_start)
-    runs = _crossover_runs(2.0, 0.2083, seeds=[1, 2])
-    fit = fit_oe(runs, model="crossover", starts=1)
-    assert np.all(fit.converged)
-    np.testing.assert_allclose(fit.params["wc"], 2.0, rtol=1e-4)
-    np.testing.assert_allclose(fit.tau, 0.2083, atol=1e-4)
-
-
-def test_starts_cut_off_at_max_steps_are_flagged():
-    # With 10 steps the lowest-cost start of each run is still moving (measured: 15 of 16
-    # starts cut off): it is kept, and flagged; with 200 steps every start converges (two go to
-    # aliases at tau 1.3-1.5 s, so the burn-in is raised above them: beyond it they would be
-    # flagged as delay_beyond_burn_in).
-    runs = _crossover_runs(2.0, 0.2083, seeds=[1, 2])
-    short = fit_oe(runs, model="crossover", starts=8, max_steps=10)
-    best = np.argmin(short.start_costs, axis=1)
-    np.testing.assert_array_equal(short.converged, short.start_converged[np.arange(2), best])
-    assert not short.converged.any() and np.all(short.n_steps == 10)
-    assert set(short.result) == {"nonlinear_max_steps_reached"}
-    assert fit_oe(runs, model="crossover", starts=8, burn_in=2.0).start_converged.all()
-
-
-@pytest.mark.parametrize("n", [3, 8, 10])
-def test_grouped_map_equals_one_vmap(n):
-    # Invariant: padding to whole groups (no remainder group) changes nothing but the compile.
-    import jax
-    import jax.numpy as jnp
-
-    from pvid_jax.oe import _chunked_map
-
-    xs = (jnp.arange(n * 3.0).reshape(n, 3), jnp.arange(n) - 2.0)
-    f = lambda x: (jnp.sum(x[0] ** 2) * x[1], x[0][::-1])
-    grouped = _chunked_map(f, xs, 4)
-    for got, want in zip(grouped, jax.vmap(f)(xs)):
-        assert got.shape == want.shape
-        np.testing.assert_array_equal(got, want)
 
 
 @pytest.mark.parametrize("order", [2, 6])
@@ -436,29 +165,9 @@ def test_dict_start_errors_name_the_parameter(init, message):
 def test_a_delay_longer_than_the_burn_in_is_flagged(burn_in, flagged):
     # A true delay of 1.0 s: with a 0.5 s burn-in the first fitted samples respond to input from
     # before the record, which the simulation can only take as the first sample held.
-    runs = _crossover_runs(2.0, 1.0, seeds=[1])
+    runs = crossover_runs(2.0, 1.0, seeds=[1])
     fit = fit_oe(runs, model="crossover", starts=2, delay_range=(0.3, 1.2), burn_in=burn_in)
     assert bool(fit.converged[0]) is (not flagged)
     assert (fit.result[0] == "delay_beyond_burn_in") is flagged
     if not flagged:
         assert fit.tau[0] == pytest.approx(1.0, abs=1e-3)
-
-
-def test_threads_with_devices_are_refused():
-    # sharded calls (and, across processes, their collectives) must come in one order
-    with pytest.raises(ValueError, match="threads=2 with devices"):
-        fit_oe(_crossover_runs(2.0, 0.2, seeds=[1]), model="crossover", devices=1, threads=2)
-
-
-def test_a_failing_progress_callback_stops_the_fit():
-    # the error reaches the caller after the first group; the groups still waiting are dropped
-    calls = []
-
-    def progress(done, total):
-        calls.append(done)
-        raise RuntimeError("stop here")
-
-    with pytest.raises(RuntimeError, match="stop here"):
-        fit_oe(_crossover_runs(2.0, 0.2, seeds=[1, 2, 3, 4]), model="crossover", starts=2, runs_per_call=1,
-               threads=1, progress=progress)
-    assert calls == [1]
