@@ -284,3 +284,26 @@ def test_a_failing_progress_callback_stops_the_fit():
                threads=1, progress=progress)
     assert calls == [1]
 
+
+
+def test_a_new_process_finds_every_program_in_jax_persistent_cache(tmp_path):
+    # README, "Compilation": with JAX's persistent cache (environment variables, read by JAX
+    # itself), a second process compiles nothing new: every program's cache key is the same
+    # from process to process, and the results are the same bit for bit.
+    import json
+    import os
+    import subprocess
+    import sys
+
+    script = ("import json; from analytic import crossover_runs; from pvid_jax import fit_oe; "
+              "fit = fit_oe(crossover_runs(2.0, 0.2, seeds=[1, 2]), model='crossover', starts=2); "
+              "print(json.dumps({'wc': fit.params['wc'].tolist(), 'tau': fit.tau.tolist()}))")
+    env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=str(tmp_path), JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
+               PYTHONPATH=os.pathsep.join([os.path.dirname(__file__), os.environ.get("PYTHONPATH", "")]))
+    run = lambda: subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, check=True)
+    first = run().stdout
+    entries = sorted(p.name for p in tmp_path.iterdir())
+    assert len(entries) >= 5  # the start fit, the solver, the diagnosis, the conversion, ARX
+    assert run().stdout == first
+    assert sorted(p.name for p in tmp_path.iterdir()) == entries
+    np.testing.assert_allclose(json.loads(first)["wc"], 2.0, rtol=1e-3)
