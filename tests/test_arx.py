@@ -11,7 +11,8 @@ import scipy.signal
 from pvid_jax import arx as arx_module
 from pvid_jax.arx import arx_model, fit_arx
 from pvid_jax.runs import DataError, Runs, stack_runs
-from pvid_jax.sampled import table1, w_prime, w_prime_frequency, freqresp
+from pvid_jax.sampled import table1, w_prime_frequency, freqresp
+from seed_tables import TABLE2, TABLE3
 
 DT = 1 / 12
 SEED_TABLES = Path(__file__).resolve().parents[2] / "shared" / "reference" / "seed_tables.json"
@@ -207,11 +208,10 @@ def test_fit_frequency_response_and_crossover_equal_loop_over_models():
 
 
 def table3_crossover(entry, condition, plane="w'"):
-    means = json.loads(SEED_TABLES.read_text())["table3_least_squares_means"][f"entry{entry}"][condition]
+    means = TABLE3[f"entry{entry}"][condition]
     return arx_model(means["a"], means["b"], dt=DT, bias=means["B"]).crossover(plane=plane)
 
 
-@pytest.mark.skipif(not SEED_TABLES.is_file(), reason="seed tables not found")
 def test_table3_entry8_mean_coefficients_give_the_seed_crossovers():
     """Issue check: about 1.8 rad/s (3g) and 1.3 rad/s (level), tolerance 0.1 rad/s.
     Measured in the w' reading: 1.770 and 1.297 rad/s (PM 48.0 and 52.6 deg)."""
@@ -223,7 +223,6 @@ def test_table3_entry8_mean_coefficients_give_the_seed_crossovers():
     assert abs(three_g["wc"] - 1.71) < 0.12 and abs(level["wc"] - 1.18) < 0.12
 
 
-@pytest.mark.skipif(not SEED_TABLES.is_file(), reason="seed tables not found")
 def test_table3_entry5_crossovers_show_the_level_regression():
     """Entry 5 means: 1.546 rad/s (3g), 0.999 rad/s (level); the seed reports 1-2 rad/s and
     a lower crossover in level flight."""
@@ -232,19 +231,17 @@ def test_table3_entry5_crossovers_show_the_level_regression():
     assert 0.95 < level["wc"] < 2.0 and 0.95 < three_g["wc"] < 2.0
 
 
-@pytest.mark.skipif(not SEED_TABLES.is_file(), reason="seed tables not found")
 def test_w_prime_and_z_crossovers_are_related_by_nu_prime():
     w_reading, z_reading = table3_crossover(8, "3g"), table3_crossover(8, "3g", plane="z")
     np.testing.assert_allclose(w_prime_frequency(z_reading["wc"], DT), w_reading["wc"], rtol=1e-9)
     np.testing.assert_allclose(z_reading["phase_margin_deg"], w_reading["phase_margin_deg"], rtol=1e-9)
 
 
-@pytest.mark.skipif(not SEED_TABLES.is_file(), reason="seed tables not found")
 def test_entry8_on_simulated_seed_loop_finds_the_true_crossover():
     """Known truth: e = Table 2 sum of sines, beta = Yp Yc e with Yp Yc = 2 e^{-0.15 s}/(s((s/10)^2 + 0.04 s + 1)),
     simulated on a T/50 grid (delay exact there) and sampled at T; no hold is assumed.
     Truth: wc = 2.083 rad/s, PM = 67.12 deg. Measured (entry 8, w'): 2.092 rad/s, 67.11 deg."""
-    rows = np.array(json.loads(SEED_TABLES.read_text())["table2_sum_of_sines"]["rows"])
+    rows = np.array(TABLE2)
     frequencies = 2 * np.pi * rows[:, 1] / 85.485  # whole cycles in the run
     fine = 50
     step = DT / fine
@@ -265,3 +262,10 @@ def test_entry8_on_simulated_seed_loop_finds_the_true_crossover():
     assert fit.r2[0] > 0.999  # the seed reports R^2 = 0.999 for its simulated fits
     np.testing.assert_allclose(result["wc"][0], truth_wc, rtol=0.01)
     np.testing.assert_allclose(result["phase_margin_deg"][0], truth_pm, atol=1.0)
+
+
+@pytest.mark.skipif(not SEED_TABLES.is_file(), reason="seed tables not found")
+def test_typed_in_seed_tables_equal_the_reference_file():
+    reference = json.loads(SEED_TABLES.read_text())
+    assert TABLE3 == {key: reference["table3_least_squares_means"][key] for key in TABLE3}
+    np.testing.assert_array_equal(np.array(TABLE2), np.array(reference["table2_sum_of_sines"]["rows"]))

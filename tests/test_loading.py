@@ -398,7 +398,7 @@ def test_non_finite_sample(tmp_path, value, kind):
         load_one(path)
     text = message(excinfo)
     # 2 comment lines + header: sample 17 is on line 21
-    assert text.startswith("bad.csv:") and f"column 'y'" in text and f"is {kind} at sample 17 (line 21)" in text
+    assert text.startswith("bad.csv:") and "column 'y'" in text and f"is {kind} at sample 17 (line 21)" in text
 
 
 def test_empty_and_text_cells(tmp_path):

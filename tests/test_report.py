@@ -1,8 +1,7 @@
 """Tests of pvid_jax.report: figures, tables, JSON and the HTML page, on plain arrays.
 
 References: scipy.signal.bode (magnitude dB / phase deg of a rational H(s)), the analytic
-crossover model, NumPy's mean/std, the seed's Table 3 (shared/reference/seed_tables.json,
-copied below where the file is absent), and the PNG format's own header.
+crossover model, NumPy's mean/std, the seed's Table 3 (typed in, tests/seed_tables.py), and the PNG format's own header.
 """
 
 import json
@@ -18,9 +17,10 @@ import numpy as np
 import pytest
 import scipy.signal
 
+from seed_tables import TABLE3
+
 from pvid_jax import report
 
-SEED_TABLES = Path(__file__).resolve().parents[2] / "shared" / "reference" / "seed_tables.json"
 
 OMEGA = np.geomspace(0.1, 10.0, 120)
 
@@ -193,16 +193,8 @@ def test_crossover_strip_figure_counts_and_p():
     np.testing.assert_allclose(sorted(means), [1.15, 1.8])
 
 
-def _seed_table3_from_json():
-    if SEED_TABLES.is_file():
-        raw = json.loads(SEED_TABLES.read_text())["table3_least_squares_means"]
-    else:  # copied from shared/reference/seed_tables.json
-        pytest.skip("seed_tables.json absent")
-    return raw
-
-
 def test_embedded_seed_table3_equals_reference_file():
-    raw = _seed_table3_from_json()
+    raw = TABLE3
     for entry in (5, 8):
         for cond in ("3g", "level"):
             ref = raw[f"entry{entry}"][cond]
@@ -239,7 +231,7 @@ def test_table3_summary_matches_numpy_and_layout():
 
 def test_format_table3_reprints_the_seed_table():
     text = report.format_table3(report.SEED_TABLE3)
-    raw = _seed_table3_from_json()
+    raw = TABLE3
     numbers = [float(x) for x in re.findall(r"-?\d+\.\d+", text)]
     expected = []
     for key, index in [("a", 0), ("a", 1), ("a", 2), ("b", 0), ("b", 1), ("b", 2), ("B", None)]:

@@ -7,16 +7,12 @@ import numpy as np
 import pytest
 from scipy import signal
 
+from seed_tables import TABLE2 as TABLE2_PRINTED
+
 from pvid_jax.signals import TABLE2, TABLE2_RUN_LENGTH, detect_frequencies, sum_of_sines, whole_cycle_segment
 
 DT = 1.0 / 12.0
 
-# Seed Table 2 as printed (also in shared/reference/seed_tables.json): rad/s, cycles, amplitude.
-PRINTED_TABLE2 = [
-    (0.147, 2, 1.17), (0.442, 6, 0.726), (0.957, 13, 0.293), (1.399, 19, 0.127),
-    (1.988, 27, 0.0753), (2.798, 38, 0.0457), (3.976, 54, 0.0276), (5.670, 77, 0.0163),
-    (7.952, 108, 0.00955), (10.971, 149, 0.00592), (15.978, 217, 0.00359),
-]
 
 
 def _fine_crest(sines):
@@ -27,7 +23,7 @@ def _fine_crest(sines):
 
 
 def test_table2_is_the_printed_table():
-    np.testing.assert_array_equal(TABLE2, np.array(PRINTED_TABLE2))
+    np.testing.assert_array_equal(TABLE2, np.array(TABLE2_PRINTED))
 
 
 def test_table2_frequencies_are_whole_cycles_of_1024_samples():
