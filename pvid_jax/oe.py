@@ -693,16 +693,16 @@ def _solve_in_calls(devices, starts, data, runs_per_call, progress, threads, **s
     ``threads`` groups at a time, each from its own thread, calling ``progress(done, total)``
     after each group, in order."""
     total = starts.shape[0]
-    if runs_per_call is None or runs_per_call >= total:
+    if runs_per_call >= total:
         out = _solve_on(devices, starts, data, **settings)
         if progress is not None:
             progress(total, total)
         return out
 
     def solve(first):
-        index = np.minimum(np.arange(first, first + runs_per_call), total - 1)
+        group = lambda x: _padded_rows(x, first, runs_per_call)
         with float64():
-            out = _solve_on(devices, starts[index], {k: v[index] for k, v in data.items()}, **settings)
+            out = _solve_on(devices, group(starts), {k: group(v) for k, v in data.items()}, **settings)
         return tuple(v[: min(runs_per_call, total - first)] for v in out)
 
     firsts = range(0, total, runs_per_call)
@@ -719,6 +719,12 @@ def _solve_in_calls(devices, starts, data, runs_per_call, progress, threads, **s
         raise
     pool.shutdown()
     return tuple(np.concatenate(column) for column in zip(*parts))
+
+
+def _padded_rows(x, first: int, count: int):
+    """Rows ``first`` .. ``first + count - 1`` of x, those past its end repeats of its last row:
+    padding that keeps a call's shapes (the copies' results are dropped)."""
+    return x[np.minimum(np.arange(first, first + count), len(x) - 1)]
 
 
 def _solver_threads(threads, devices, runs: int) -> int:
@@ -753,8 +759,7 @@ def _solve_on(devices, starts, data, **settings):
     mesh, sharding, pad = _runs_layout(devices, runs)
 
     def global_array(x):
-        x = np.asarray(x)
-        x = np.concatenate([x, np.repeat(x[-1:], pad, axis=0)]) if pad else x
+        x = _padded_rows(np.asarray(x), 0, runs + pad)
         return jax.make_array_from_callback(x.shape, sharding, lambda index: x[index])
 
     out = _solve_sharded(global_array(starts), {k: global_array(v) for k, v in data.items()}, mesh=mesh, **settings)
@@ -766,7 +771,7 @@ def _solve_on(devices, starts, data, **settings):
 def _solver_signature(devices, starts_shape, data, runs_per_call, **settings):
     """``(jitted, abstract arguments, keywords)`` of the solver calls :func:`_solve_in_calls`
     makes for starts of ``starts_shape`` and ``data`` (arrays or their shapes)."""
-    runs = starts_shape[0] if runs_per_call is None else min(runs_per_call, starts_shape[0])
+    runs = min(runs_per_call, starts_shape[0])
     if devices is None:
         spec = lambda shape, dtype: jax.ShapeDtypeStruct((runs,) + tuple(shape[1:]), dtype)
         jitted = _solve_batch

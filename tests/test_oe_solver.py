@@ -299,7 +299,7 @@ def test_a_new_process_finds_every_program_in_jax_persistent_cache(tmp_path):
               "fit = fit_oe(crossover_runs(2.0, 0.2, seeds=[1, 2]), model='crossover', starts=2); "
               "print(json.dumps({'wc': fit.params['wc'].tolist(), 'tau': fit.tau.tolist()}))")
     env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=str(tmp_path), JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
-               PYTHONPATH=os.pathsep.join([os.path.dirname(__file__), os.environ.get("PYTHONPATH", "")]))
+               PYTHONPATH=os.pathsep.join(filter(None, [os.path.dirname(__file__), os.environ.get("PYTHONPATH")])))
     run = lambda: subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, check=True)
     first = run().stdout
     entries = sorted(p.name for p in tmp_path.iterdir())
