@@ -297,8 +297,9 @@ def _projected_jacobian(Phi, gram_solve, d_error):
     return d_error - Phi @ jax.vmap(gram_solve, in_axes=1, out_axes=1)(Phi.T @ d_error)
 
 
-def _linearize(z, data, cfg: _Config):
-    """Residual at z and Kaufman's variable-projection Jacobian (:func:`_projected_jacobian`).
+def _linearization(z, data, cfg: _Config):
+    """Residual at z, Kaufman's variable-projection Jacobian (:func:`_projected_jacobian`), the
+    linear parameters beta and the unwhitened prediction errors ``[channels, N]``.
 
     The discretisation is differentiated once, forward mode. With the fitted initial state and
     biases held, the errors depend on the model parameters through one simulation per channel
@@ -308,12 +309,6 @@ def _linearize(z, data, cfg: _Config):
     of :func:`_system`, for less: a 32-lane iteration of :func:`_lm_pool` on the clean campaign
     (precision-k/s, 1026 samples) took 20.3 -> 14.8 ms plain, 44 -> 23-25 ms with ARMA(1,1).
     """
-    return _linearization(z, data, cfg)[:2]
-
-
-def _linearization(z, data, cfg: _Config):
-    """:func:`_linearize`'s residual and Jacobian, then the linear parameters beta and the
-    unwhitened prediction errors ``[channels, N]`` at z."""
     z_model, z_noise = z[: cfg.n_model], z[cfg.n_model:]
     arrays, d_arrays, lag = _forward_mode(lambda x: _channels(x, data, cfg, forward_only=True), z_model, 0,
                                           has_aux=True)
@@ -388,10 +383,10 @@ def _forward_mode(f, z, tangent_axes, has_aux=False):
 
 
 def _normal_equations(linearize, z):
-    """(cost, JᵀJ, Jᵀr, r, J) at z from ``linearize(z)`` = (residual, Jacobian); r and J go
-    on as :func:`_lm_step`'s ``aux``."""
-    r, J = linearize(z)
-    return _cost_of(r), J.T @ J, J.T @ r, r, J
+    """(cost, JᵀJ, Jᵀr, r, J, ...) at z from ``linearize(z)`` = (residual, Jacobian, ...); r, J
+    and the rest go on as :func:`_lm_step`'s ``aux``."""
+    r, J, *rest = linearize(z)
+    return _cost_of(r), J.T @ J, J.T @ r, r, J, *rest
 
 
 def _damped(H, lam):
@@ -524,10 +519,16 @@ def _lm_pool(z0, fallback, data, *, cfg, max_steps, cost_tol, rtol, atol):
     27 / 22 / 37 -> 2 / 0 / 1, the same minima (seed 1: every run's cost to 1e-10 relative,
     crossover to 1e-11, tau to 2e-9 s); the starts that slide down the mode-removal valley
     follow its curve. With the default noise model it saved no
-    steps on the default campaign (17 011 against 16 725), so there the steps are plain.
+    steps on the default noisy campaign (17 011 against 16 725), so there the steps are plain.
+
+    Each run's best stopped lane is kept with its :func:`_linearization` (the residual, Kaufman's
+    Jacobian, the linear parameters and the prediction errors at its end, which its last
+    accepted step computed): the diagnosis, without a program of its own. Best: a finite cost
+    and parameters, tau within ``data["burn_in"]`` where any start has it, then the lowest
+    cost, then the lowest start index (:func:`_best_starts`' rule, less its Padé check).
 
     z0, fallback ``[runs, starts, P]``, data leaves ``[runs, ...]`` -> z, cost, code, steps per
-    run and start.
+    run and start; the best start per run (-1: none finite) and its linearisation.
     """
     runs, starts, P = z0.shape
     lanes = runs * starts
@@ -536,28 +537,56 @@ def _lm_pool(z0, fallback, data, *, cfg, max_steps, cost_tol, rtol, atol):
     lane_fallback = jnp.reshape(fallback, (lanes, P))
     lane_ftol = jnp.repeat(cost_tol / (cfg.channels * jnp.sum(data["weight"], axis=-1)), starts)
     geodesic = cfg.noise[0] == "none"
+    run_data_of = lambda lane: jax.tree.map(lambda v: v[lane // starts], data)
 
-    def step(z, normal, lam, fresh, lane, plan, plan_ok, r_here):
-        run_data = jax.tree.map(lambda v: v[lane // starts], data)
-        at = functools.partial(_normal_equations, lambda x: _linearize(x, run_data, cfg))
+    def step(z, normal, lam, fresh, lane, plan, plan_ok, here):
+        at = functools.partial(_normal_equations, lambda x: _linearization(x, run_data_of(lane), cfg))
         # a fresh slot evaluates its start instead (step 0, taken as accepted from an infinite cost)
         normal = (jnp.where(fresh, jnp.inf, normal[0]),) + normal[1:]
         planned = (jnp.where(fresh, 0.0, plan), fresh | plan_ok)
-        *moved, accept, (r, J) = _lm_step(normal, at, z, lam, lane_ftol[lane], rtol, atol, planned=planned)
+        *moved, accept, trial = _lm_step(normal, at, z, lam, lane_ftol[lane], rtol, atol, planned=planned)
         start = (z, moved[1], lam, jnp.asarray(False))
         last = z
         z, normal, lam, done = jax.tree.map(lambda a, b: jnp.where(fresh, a, b), start, tuple(moved))
-        if not geodesic:
-            return z, normal, lam, done, plan, jnp.asarray(False), r_here
-        # after an accepted step r and J are at the new z; r_here was at the last one
-        s = z - last
-        plan = _geodesic_step(normal, J, lam, s, 2.0 * (r_here - r + J @ s))
-        return z, normal, lam, done, plan, accept & ~fresh, jnp.where(accept | fresh, r, r_here)
+        moved_here = accept | fresh  # the trial's linearisation is now at z
+        if geodesic:
+            # after an accepted step r and J are at the new z; here[0] was at the last one
+            r, J = trial[:2]
+            s = z - last
+            plan = _geodesic_step(normal, J, lam, s, 2.0 * (here[0] - r + J @ s))
+            plan_ok = accept & ~fresh
+        here = jax.tree.map(lambda new, old: jnp.where(moved_here, new, old), tuple(trial), here)
+        return z, normal, lam, done, plan, plan_ok, here
+
+    tau_at = (lambda z: _forward(cfg.model.transforms[cfg.model.param_names.index("tau")],
+                                 z[:, cfg.model.param_names.index("tau")])) if cfg.model.delay else None
+
+    def keep_best(best, stops, lane, z, cost, here):
+        """The runs' best lanes so far, given the slots that stop now."""
+        run, start = lane // starts, (lane % starts).astype(jnp.int32)
+        ok = stops & jnp.isfinite(cost) & jnp.all(jnp.isfinite(z), axis=1)
+        late = jnp.zeros_like(ok) if tau_at is None else tau_at(z) > data["burn_in"][run]
+        key = (late, cost, start)
+
+        def before(a, b):  # lexicographic a < b
+            (late_a, cost_a, start_a), (late_b, cost_b, start_b) = a, b
+            return (late_a < late_b) | ((late_a == late_b) & ((cost_a < cost_b) | ((cost_a == cost_b)
+                                                                                 & (start_a < start_b))))
+
+        rivals = ok[None, :] & (run[:, None] == run[None, :]) & ~jnp.eye(slots, dtype=bool)
+        mine, theirs = tuple(k[:, None] for k in key), tuple(k[None, :] for k in key)
+        beats_rivals = jnp.all(~rivals | before(mine, theirs), axis=1)
+        record_key, records = best
+        wins = ok & beats_rivals & before(key, jax.tree.map(lambda k: k[run], record_key))
+        at = jnp.where(wins, run, runs)  # out of range: dropped
+        put = lambda o, v: o.at[at].set(v, mode="drop")
+        return jax.tree.map(put, record_key, key), jax.tree.map(put, records, here)
 
     def body(state):
-        slot_lane, z, normal, lam, fresh, steps, reference, retried, waiting, plan, plan_ok, r_here, out = state
+        (slot_lane, z, normal, lam, fresh, steps, reference, retried, waiting, plan, plan_ok, here, out,
+         best) = state
         lane = jnp.minimum(slot_lane, lanes - 1)
-        z, normal, lam, done, plan, plan_ok, r_here = jax.vmap(step)(z, normal, lam, fresh, lane, plan, plan_ok, r_here)
+        z, normal, lam, done, plan, plan_ok, here = jax.vmap(step)(z, normal, lam, fresh, lane, plan, plan_ok, here)
         cost = normal[0]
         steps = jnp.where(fresh, steps, steps + 1)
         window = ~fresh & (steps % STALL_WINDOW == 0)
@@ -568,6 +597,7 @@ def _lm_pool(z0, fallback, data, *, cfg, max_steps, cost_tol, rtol, atol):
         stops = (slot_lane < lanes) & ~retry & (done | (steps >= max_steps) | unsimulable)
         at = jnp.where(stops, slot_lane, lanes)  # out of range: dropped
         out = tuple(o.at[at].set(v, mode="drop") for o, v in zip(out, (z, cost, _lm_code(done), steps)))
+        best = jax.lax.cond(jnp.any(stops), lambda b: keep_best(b, stops, lane, z, cost, here), lambda b: b, best)
         refill = jnp.where(stops, waiting + jnp.cumsum(stops) - 1, slot_lane)
         fresh = stops | retry
         z = jnp.where(stops[:, None], lane_z0[jnp.minimum(refill, lanes - 1)], z)
@@ -575,22 +605,26 @@ def _lm_pool(z0, fallback, data, *, cfg, max_steps, cost_tol, rtol, atol):
         lam = jnp.where(fresh, LM_START_DAMPING, lam)
         steps = jnp.where(fresh, 0, steps)
         retried = jnp.where(stops, False, retried | retry)
-        return refill, z, normal, lam, fresh, steps, reference, retried, waiting + jnp.sum(stops), plan, plan_ok, r_here, out
+        return (refill, z, normal, lam, fresh, steps, reference, retried, waiting + jnp.sum(stops), plan, plan_ok,
+                here, out, best)
 
     def cond(state):
         return jnp.any(state[0] < lanes)
 
-    out = (jnp.zeros_like(lane_z0), jnp.full(lanes, jnp.inf, lane_z0.dtype), jnp.zeros(lanes, jnp.int32),
+    dtype = lane_z0.dtype
+    out = (jnp.zeros_like(lane_z0), jnp.full(lanes, jnp.inf, dtype), jnp.zeros(lanes, jnp.int32),
            jnp.zeros(lanes, jnp.int32))
-    normal = (jnp.full(slots, jnp.inf, lane_z0.dtype), jnp.zeros((slots, P, P), lane_z0.dtype),
-              jnp.zeros((slots, P), lane_z0.dtype))
-    residuals = cfg.channels * data["weight"].shape[-1]
-    init = (jnp.arange(slots), lane_z0[:slots], normal, jnp.full(slots, LM_START_DAMPING, lane_z0.dtype),
-            jnp.ones(slots, bool), jnp.zeros(slots, jnp.int32), jnp.full(slots, jnp.inf, lane_z0.dtype),
-            jnp.zeros(slots, bool), jnp.asarray(slots), jnp.zeros((slots, P), lane_z0.dtype), jnp.zeros(slots, bool),
-            jnp.zeros((slots, residuals), lane_z0.dtype), out)
-    out = jax.lax.while_loop(cond, body, init)[-1]
-    return tuple(jnp.reshape(v, (runs, starts) + v.shape[1:]) for v in out)
+    normal = (jnp.full(slots, jnp.inf, dtype), jnp.zeros((slots, P, P), dtype), jnp.zeros((slots, P), dtype))
+    shapes = jax.eval_shape(lambda z, d: _linearization(z, d, cfg), lane_z0[0], run_data_of(0))
+    here = tuple(jnp.zeros((slots,) + v.shape, v.dtype) for v in shapes)
+    best = ((jnp.ones(runs, bool), jnp.full(runs, jnp.inf, dtype), jnp.full(runs, -1, jnp.int32)),
+            tuple(jnp.full((runs,) + v.shape, jnp.nan, v.dtype) for v in shapes))
+    init = (jnp.arange(slots), lane_z0[:slots], normal, jnp.full(slots, LM_START_DAMPING, dtype),
+            jnp.ones(slots, bool), jnp.zeros(slots, jnp.int32), jnp.full(slots, jnp.inf, dtype),
+            jnp.zeros(slots, bool), jnp.asarray(slots), jnp.zeros((slots, P), dtype), jnp.zeros(slots, bool),
+            here, out, best)
+    *_, out, ((_, _, best_start), records) = jax.lax.while_loop(cond, body, init)
+    return tuple(jnp.reshape(v, (runs, starts) + v.shape[1:]) for v in out) + (best_start,) + records
 
 
 def _solve_one(z0, fallback, data, cfg, solver, max_steps, rtol, atol):
@@ -648,13 +682,17 @@ def _map_lanes(one, z0, fallback, data):
 
 def _solve_lanes(starts, data, *, cfg, solver, max_steps, cost_tol, rtol, atol):
     """Solver results per run and start: :func:`_lm_pool`, or :func:`_map_lanes` of
-    :func:`_solve_one` for the optimistix solvers. starts ``[runs, starts, 2, P]``: each start
-    and its fallback."""
+    :func:`_solve_one` for the optimistix solvers (which keep no best start: -1, and NaN for
+    its linearisation, which :func:`fit_oe` then computes). starts ``[runs, starts, 2, P]``: each
+    start and its fallback."""
     z0, fallback = starts[:, :, 0], starts[:, :, 1]
     if solver == "lm":
         return _lm_pool(z0, fallback, data, cfg=cfg, max_steps=max_steps, cost_tol=cost_tol, rtol=rtol, atol=atol)
     one = functools.partial(_solve_one, cfg=cfg, solver=solver, max_steps=max_steps, rtol=rtol, atol=atol)
-    return _map_lanes(one, z0, fallback, data)
+    runs = z0.shape[0]
+    shapes = jax.eval_shape(lambda z, d: _linearization(z, d, cfg), z0[0, 0], jax.tree.map(lambda v: v[0], data))
+    return _map_lanes(one, z0, fallback, data) + (jnp.full(runs, -1, jnp.int32),) + tuple(
+        jnp.full((runs,) + v.shape, jnp.nan, v.dtype) for v in shapes)
 
 
 _SOLVER_SETTINGS = ("cfg", "solver", "max_steps", "cost_tol", "rtol", "atol")
@@ -817,7 +855,9 @@ def _diagnose_batch(z, data, *, cfg):
     bound of the nonlinear parameters with the linear ones (x0, bias) estimated beside them:
     (JᵀJ)⁻¹ is the Schur complement of the joint information. The exact (Golub-Pereyra)
     Jacobian of the projected residual adds a term in the range of Phi, proportional to the
-    residual, which would only shrink the bound."""
+    residual, which would only shrink the bound. :func:`_lm_pool` keeps the same at each run's
+    best start; this program is compiled only where it did not (another solver, or the Padé
+    range check chose another start)."""
     return _chunked_map(lambda lane: _linearization(*lane, cfg), (z, data), lane_chunk(data["weight"].shape[-1]))
 
 
@@ -1383,7 +1423,8 @@ def _prepare_data(runs: Runs, cfg: _Config, burn_in_samples: int):
     if np.any(~(scale > 0)):
         bad = int(np.flatnonzero(~np.all(scale > 0, axis=1))[0])
         raise DataError(f"run {runs.names[bad]!r}: the output is constant over the fitted samples")
-    return {"u": runs.input, "y": measured, "f": forcing, "weight": weight, "scale": scale}
+    return {"u": runs.input, "y": measured, "f": forcing, "weight": weight, "scale": scale,
+            "burn_in": np.full(runs.n_runs, burn_in_samples * runs.dt)}
 
 
 def fit_oe(
@@ -1570,28 +1611,36 @@ def fit_oe(
     # processes: 9.5-11.6 s -> 7.1-7.5 s.
     jobs = [_solver_signature(device_list, (runs.n_runs, int(starts), 2, cfg.n_params), data, runs_per_call,
                               **settings),
-            (_diagnose_batch, (z_spec, data), dict(cfg=cfg)),
             (_physical_batch, (z_spec,), dict(model=cfg.model, noise=cfg.noise))]
-    with _compiling_ahead(jobs) as (solver_ready, diagnosis_ready, physical_ready):
+    if solver != "lm":  # no best start kept by the solver: the diagnosis will be needed
+        jobs.append((_diagnose_batch, (z_spec, data), dict(cfg=cfg)))
+    with _compiling_ahead(jobs) as ready:
         z0, fallback, delays = _initial_estimates(runs, cfg, init=init, starts=int(starts), delay_range=delay_range,
                                                   init_entry=init_entry)
-        solver_ready.result()
+        ready[0].result()
         with float64():
             # A start the data cannot simulate (the frequency-domain fit can push a mode the input
             # never excites to an absurd value) is replaced by the model's default start.
-            z, cost, code, steps = _solve_in_calls(device_list, np.stack([z0, fallback], axis=2), data, runs_per_call,
-                                                   progress, threads, **settings)
+            z, cost, code, steps, kept, *diagnosis = _solve_in_calls(
+                device_list, np.stack([z0, fallback], axis=2), data, runs_per_call, progress, threads, **settings)
         best, code, start_converged = _best_starts(cfg, z, cost, code, burn_in_samples * runs.dt)
         rows = np.arange(runs.n_runs)
         z_best = z[rows, best]
         cost_best = cost[rows, best]
         code_best = code[rows, best]
         converged = start_converged[rows, best]
-        diagnosis_ready.result()
-        physical_ready.result()
-        with float64():
-            residual, jac_z, beta, simulation_error = (np.asarray(v) for v in _diagnose_batch(
-                jnp.asarray(np.where(np.isfinite(z_best), z_best, 0.0)), data, cfg=cfg))
+        # The solver kept each run's best start with its linearisation, unless the Padé range
+        # check chose another start or the solver was not the pool's.
+        redo = (kept != best) & np.isfinite(cost_best) & np.all(np.isfinite(z_best), axis=1)
+        if np.any(redo):
+            for job in ready[2:]:
+                job.result()
+            with float64():
+                again = _diagnose_batch(jnp.asarray(np.where(np.isfinite(z_best), z_best, 0.0)), data, cfg=cfg)
+            diagnosis = [np.where(redo.reshape((-1,) + (1,) * (d.ndim - 1)), np.asarray(a), d)
+                         for d, a in zip(diagnosis, again)]
+        residual, jac_z, beta, simulation_error = diagnosis
+        ready[1].result()
     return _assemble(runs, cfg, data, z_best, cost_best, code_best, steps[rows, best], cost, start_converged, steps,
                      delays, converged,
                      residual, simulation_error, beta, jac_z,

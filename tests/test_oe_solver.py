@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from analytic import crossover_runs
 
-from pvid_jax import synthetic
+from pvid_jax import oe, synthetic
 from pvid_jax.models import get_model
 from pvid_jax.oe import _physical_batch, _solve_batch, fit_oe
 
@@ -73,7 +73,7 @@ def test_solver_gradient_equals_finite_differences_of_the_projected_cost(setting
     start = dict(zip(model.param_names, (1.7, 9.0, 0.3, 0.17)))
     with jax.enable_x64(True):
         z = np.r_[model.to_unconstrained(start), np.full(cfg.n_params - cfg.n_model, 0.2)]
-        r, J = (np.asarray(v) for v in jax.jit(lambda x: oe._linearize(x, data, cfg))(z))
+        r, J = (np.asarray(v) for v in jax.jit(lambda x: oe._linearization(x, data, cfg)[:2])(z))
         t, Phi = (np.asarray(v) for v in oe._system(jnp.asarray(z), data, cfg)[:2])
         beta = np.asarray(oe._least_squares(jnp.asarray(Phi), cfg.ridge)(jnp.asarray(t)))  # the solver's split
         held = jax.jit(lambda x: (lambda tp: tp[0] - tp[1] @ beta)(oe._system(x, data, cfg)[:2]))
@@ -183,10 +183,11 @@ def test_bad_group_settings_are_refused(keyword, value):
 
 
 def test_a_first_fit_compiles_its_programs_once_and_ahead():
-    # The solver, the diagnosis and the parameter conversion are compiled in a background
-    # thread while the start fit runs (oe._compiling_ahead). A call whose signature differs from
-    # the one compiled ahead would compile its program a second time, in the caller's thread.
-    # The solver's and the diagnosis's shapes (517 samples) are this test's own.
+    # The solver and the parameter conversion are compiled in a background thread while the
+    # start fit runs (oe._compiling_ahead). A call whose signature differs from the one compiled
+    # ahead would compile its program a second time, in the caller's thread. The solver keeps
+    # each run's best start with its linearisation, so the diagnosis has no program of its own.
+    # The solver's shapes (517 samples) are this test's own.
     compiled = []
 
     def listener(event, duration, **kwargs):
@@ -200,9 +201,29 @@ def test_a_first_fit_compiles_its_programs_once_and_ahead():
         jax.monitoring.unregister_event_duration_listener(listener)
     threads = lambda name: [thread for fun, thread in compiled if fun == name]
     assert threads("jit(_solve_lanes)") == ["pvid_jax-compile"], compiled
-    assert threads("jit(_diagnose_batch)") == ["pvid_jax-compile"], compiled
+    assert threads("jit(_diagnose_batch)") == [], compiled
     assert threads("jit(_physical_batch)") in ([], ["pvid_jax-compile"]), compiled  # its shapes do not involve the samples
     np.testing.assert_allclose(fit.params["wc"], 2.0, rtol=1e-3)
+
+
+def test_the_diagnosis_follows_the_start_the_selection_rule_keeps(monkeypatch):
+    # The solver keeps each run's lowest-cost start with its linearisation. Where the Pade range
+    # check rejects that start, fit_oe recomputes the diagnosis at the start it keeps instead;
+    # the residual variance is then that start's cost over the same degrees of freedom, so
+    # residual_variance / cost is the same as in the unpatched fit. Two steps per start leave
+    # the starts at clearly different costs.
+    runs = crossover_runs(2.0, 0.2, seeds=[1, 2])
+    kw = dict(model="crossover", starts=3, max_steps=2)
+    plain = fit_oe(runs, **kw)
+    lowest = np.argmin(plain.start_costs, axis=1)
+    monkeypatch.setattr(oe, "_delay_represented",
+                        lambda cfg, z: np.arange(z.shape[1])[None, :] != lowest[:, None])
+    patched = fit_oe(runs, **kw)
+    second = np.sort(plain.start_costs, axis=1)[:, 1]
+    np.testing.assert_allclose(patched.cost, second, rtol=1e-12)
+    assert np.all(patched.cost > 1.5 * plain.cost)
+    np.testing.assert_allclose(patched.residual_variance / patched.cost, plain.residual_variance / plain.cost,
+                               rtol=1e-9)
 
 
 def test_new_data_of_the_same_shape_does_not_recompile():

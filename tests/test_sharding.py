@@ -27,6 +27,7 @@ SCRIPT = textwrap.dedent(
     sharded = fit_oe(runs, devices=2, **kw)
     print(json.dumps({"single": {k: v.tolist() for k, v in single.params.items()},
                       "sharded": {k: v.tolist() for k, v in sharded.params.items()},
+                      "stderr": [single.stderr["tau"].tolist(), sharded.stderr["tau"].tolist()],
                       "steps": [single.n_steps.tolist(), sharded.n_steps.tolist()],
                       "devices": sharded.settings["devices"], "compiled": [[*key, n] for key, n in compiled.items()]}))
     """
@@ -41,9 +42,11 @@ def test_sharded_fit_equals_single_device_fit():
     assert out["devices"] == 2
     assert out["steps"][0] == out["steps"][1]
     # each solver compiled once, ahead, in the background thread (oe._compiling_ahead): the
-    # sharded call found its program there
-    for name in ("jit(_solve_lanes)", "jit(_solve_sharded)", "jit(_diagnose_batch)"):
+    # sharded call found its program there; the diagnosis came from the solvers
+    for name in ("jit(_solve_lanes)", "jit(_solve_sharded)"):
         threads = [(thread.rsplit("_", 1)[0], n) for fun, thread, n in out["compiled"] if fun == name]
         assert threads == [("pvid_jax-compile", 1)], (name, out["compiled"])
+    assert not [key for key in out["compiled"] if key[0] == "jit(_diagnose_batch)"], out["compiled"]
     for name, values in out["single"].items():
         np.testing.assert_allclose(out["sharded"][name], values, rtol=1e-9, err_msg=name)
+    np.testing.assert_allclose(out["stderr"][1], out["stderr"][0], rtol=1e-6)
