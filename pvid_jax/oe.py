@@ -579,8 +579,13 @@ def _lm_pool(z0, fallback, data, *, cfg, max_steps, cost_tol, rtol, atol):
         record_key, records = best
         wins = ok & beats_rivals & before(key, jax.tree.map(lambda k: k[run], record_key))
         at = jnp.where(wins, run, runs)  # out of range: dropped
-        put = lambda o, v: o.at[at].set(v, mode="drop")
-        return jax.tree.map(put, record_key, key), jax.tree.map(put, records, here)
+        record_key = jax.tree.map(lambda o, v: o.at[at].set(v, mode="drop"), record_key, key)
+        # the winners' rows one at a time, in place (a scatter into the records costs as much as
+        # all of them, every iteration)
+        order = jnp.argsort(~wins)  # the winners first
+        write = lambda k, rows: jax.tree.map(
+            lambda o, v: jax.lax.dynamic_update_index_in_dim(o, v[order[k]], run[order[k]], 0), rows, here)
+        return record_key, jax.lax.fori_loop(0, jnp.sum(wins), write, records)
 
     def body(state):
         (slot_lane, z, normal, lam, fresh, steps, reference, retried, waiting, plan, plan_ok, here, out,
@@ -597,7 +602,7 @@ def _lm_pool(z0, fallback, data, *, cfg, max_steps, cost_tol, rtol, atol):
         stops = (slot_lane < lanes) & ~retry & (done | (steps >= max_steps) | unsimulable)
         at = jnp.where(stops, slot_lane, lanes)  # out of range: dropped
         out = tuple(o.at[at].set(v, mode="drop") for o, v in zip(out, (z, cost, _lm_code(done), steps)))
-        best = jax.lax.cond(jnp.any(stops), lambda b: keep_best(b, stops, lane, z, cost, here), lambda b: b, best)
+        best = keep_best(best, stops, lane, z, cost, here)
         refill = jnp.where(stops, waiting + jnp.cumsum(stops) - 1, slot_lane)
         fresh = stops | retry
         z = jnp.where(stops[:, None], lane_z0[jnp.minimum(refill, lanes - 1)], z)
