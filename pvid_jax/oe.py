@@ -558,14 +558,11 @@ def _lm_pool(z0, fallback, data, *, cfg, max_steps, cost_tol, rtol, atol):
         here = jax.tree.map(lambda new, old: jnp.where(moved_here, new, old), tuple(trial), here)
         return z, normal, lam, done, plan, plan_ok, here
 
-    tau_at = (lambda z: _forward(cfg.model.transforms[cfg.model.param_names.index("tau")],
-                                 z[:, cfg.model.param_names.index("tau")])) if cfg.model.delay else None
-
     def keep_best(best, stops, lane, z, cost, here):
         """The runs' best lanes so far, given the slots that stop now."""
         run, start = lane // starts, (lane % starts).astype(jnp.int32)
         ok = stops & jnp.isfinite(cost) & jnp.all(jnp.isfinite(z), axis=1)
-        late = jnp.zeros_like(ok) if tau_at is None else tau_at(z) > data["burn_in"][run]
+        late = ~_delay_within_burn_in(cfg, z, data["burn_in"][run], jnp)
         key = (late, cost, start)
 
         def before(a, b):  # lexicographic a < b
@@ -620,16 +617,26 @@ def _lm_pool(z0, fallback, data, *, cfg, max_steps, cost_tol, rtol, atol):
     out = (jnp.zeros_like(lane_z0), jnp.full(lanes, jnp.inf, dtype), jnp.zeros(lanes, jnp.int32),
            jnp.zeros(lanes, jnp.int32))
     normal = (jnp.full(slots, jnp.inf, dtype), jnp.zeros((slots, P, P), dtype), jnp.zeros((slots, P), dtype))
-    shapes = jax.eval_shape(lambda z, d: _linearization(z, d, cfg), lane_z0[0], run_data_of(0))
+    shapes = _linearization_shapes(lane_z0[0], run_data_of(0), cfg)
     here = tuple(jnp.zeros((slots,) + v.shape, v.dtype) for v in shapes)
-    best = ((jnp.ones(runs, bool), jnp.full(runs, jnp.inf, dtype), jnp.full(runs, -1, jnp.int32)),
-            tuple(jnp.full((runs,) + v.shape, jnp.nan, v.dtype) for v in shapes))
+    no_start, no_records = _nothing_kept(runs, shapes)
+    best = ((jnp.ones(runs, bool), jnp.full(runs, jnp.inf, dtype), no_start), no_records)
     init = (jnp.arange(slots), lane_z0[:slots], normal, jnp.full(slots, LM_START_DAMPING, dtype),
             jnp.ones(slots, bool), jnp.zeros(slots, jnp.int32), jnp.full(slots, jnp.inf, dtype),
             jnp.zeros(slots, bool), jnp.asarray(slots), jnp.zeros((slots, P), dtype), jnp.zeros(slots, bool),
             here, out, best)
     *_, out, ((_, _, best_start), records) = jax.lax.while_loop(cond, body, init)
     return tuple(jnp.reshape(v, (runs, starts) + v.shape[1:]) for v in out) + (best_start,) + records
+
+
+def _linearization_shapes(z, run_data, cfg: _Config):
+    """Shapes of :func:`_linearization`'s outputs for one run (nothing is computed)."""
+    return jax.eval_shape(lambda x, d: _linearization(x, d, cfg), z, run_data)
+
+
+def _nothing_kept(runs: int, shapes):
+    """No best start (-1) and NaN for its linearisation, per run."""
+    return jnp.full(runs, -1, jnp.int32), tuple(jnp.full((runs,) + v.shape, jnp.nan, v.dtype) for v in shapes)
 
 
 def _solve_one(z0, fallback, data, cfg, solver, max_steps, rtol, atol):
@@ -694,10 +701,9 @@ def _solve_lanes(starts, data, *, cfg, solver, max_steps, cost_tol, rtol, atol):
     if solver == "lm":
         return _lm_pool(z0, fallback, data, cfg=cfg, max_steps=max_steps, cost_tol=cost_tol, rtol=rtol, atol=atol)
     one = functools.partial(_solve_one, cfg=cfg, solver=solver, max_steps=max_steps, rtol=rtol, atol=atol)
-    runs = z0.shape[0]
-    shapes = jax.eval_shape(lambda z, d: _linearization(z, d, cfg), z0[0, 0], jax.tree.map(lambda v: v[0], data))
-    return _map_lanes(one, z0, fallback, data) + (jnp.full(runs, -1, jnp.int32),) + tuple(
-        jnp.full((runs,) + v.shape, jnp.nan, v.dtype) for v in shapes)
+    no_start, no_records = _nothing_kept(z0.shape[0], _linearization_shapes(
+        z0[0, 0], jax.tree.map(lambda v: v[0], data), cfg))
+    return _map_lanes(one, z0, fallback, data) + (no_start,) + no_records
 
 
 _SOLVER_SETTINGS = ("cfg", "solver", "max_steps", "cost_tol", "rtol", "atol")
@@ -906,13 +912,14 @@ def _delay_represented(cfg: _Config, z):
     return np.reshape(~(error > PADE_PHASE_TOL_DEG), z.shape[:2])
 
 
-def _delay_within_burn_in(cfg: _Config, z, burn_in: float):
-    """``[runs, starts]`` bool: tau <= burn_in s, so that no fitted sample is predicted from
-    input before the record (which the simulation can only take as the first sample held)."""
+def _delay_within_burn_in(cfg: _Config, z, burn_in, xp=np):
+    """``z.shape[:-1]`` bool: tau <= burn_in s, so that no fitted sample is predicted from
+    input before the record (which the simulation can only take as the first sample held).
+    ``xp``: NumPy, or jax.numpy inside a trace."""
     if not cfg.model.delay:
-        return np.ones(z.shape[:2], bool)
+        return xp.ones(z.shape[:-1], bool)
     t = cfg.model.param_names.index("tau")
-    tau = _forward(cfg.model.transforms[t], z[..., t], np)
+    tau = _forward(cfg.model.transforms[t], z[..., t], xp)
     return ~(tau > burn_in)
 
 

@@ -324,7 +324,7 @@ def test_a_new_process_finds_every_program_in_jax_persistent_cache(tmp_path):
     run = lambda: subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, check=True)
     first = run().stdout
     entries = sorted(p.name for p in tmp_path.iterdir())
-    assert len(entries) >= 5  # the start fit, the solver, the diagnosis, the conversion, ARX
+    assert len(entries) >= 5  # ARX, the start fit, the solver and the conversion among them
     assert run().stdout == first
     assert sorted(p.name for p in tmp_path.iterdir()) == entries
     np.testing.assert_allclose(json.loads(first)["wc"], 2.0, rtol=1e-3)
