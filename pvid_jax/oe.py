@@ -1284,7 +1284,7 @@ def _crossover_values(model: Model, params: dict, plant, *, grid=None):
                                                                     model=model, plant=plant))
     # continuous phase at wc: the grid's continuous phase at the bracket plus the (small)
     # principal-value step from there to wc
-    response_at = response_at * _plant_response(plant, wc)
+    response_at = response_at * _plant_response(plant, np.where(np.isfinite(wc), wc, 1.0))  # no crossing: NaN
     grid_response = np.exp(magnitude[rows, k] + 1j * (phase[rows, k] + _plant_phase(plant, grid[k])))
     phase_at = phase[rows, k] + _plant_phase(plant, grid[k]) + np.angle(response_at / grid_response)
     phase_margin_deg = 180.0 + np.degrees(phase_at)

@@ -171,3 +171,30 @@ def test_a_delay_longer_than_the_burn_in_is_flagged(burn_in, flagged):
     assert (fit.result[0] == "delay_beyond_burn_in") is flagged
     if not flagged:
         assert fit.tau[0] == pytest.approx(1.0, abs=1e-3)
+
+
+
+def test_crossover_of_a_start_that_ran_off_is_nan_without_a_warning():
+    # Row 1 is a lane of a closed-loop fit that ran off (independent campaign, noise 1.0): its
+    # Newton refinement overflows. The Pade range check evaluates such lanes: NaN, and no
+    # floating-point warning. Row 0 against scipy's brentq on |L(jw)| = 1.
+    import warnings
+
+    from scipy.optimize import brentq
+
+    from pvid_jax.oe import _crossover_values
+
+    sane = {"Kp": 6.0, "TL": 0.5, "TI": 1.2, "wn": 12.0, "zeta": 0.3, "tau": 0.17}
+    ran_off = {"Kp": 5.05e-14, "TL": 4.91e10, "TI": 7.67e-5, "wn": 37.699, "zeta": 1.06e-123, "tau": 8.18}
+    params = {name: np.array([sane[name], ran_off[name]]) for name in sane}
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        values = _crossover_values(get_model("precision-k/s"), params, None)
+    p = sane
+    loop = lambda w: (p["Kp"] * (p["TL"] * 1j * w + 1) / (p["TI"] * 1j * w + 1) * p["wn"] ** 2
+                      / ((1j * w) ** 2 + 2 * p["zeta"] * p["wn"] * 1j * w + p["wn"] ** 2) / (1j * w))
+    wc = brentq(lambda w: abs(loop(w)) - 1.0, 0.5, 20.0, xtol=1e-14)
+    assert values["wc"][0] == pytest.approx(wc, rel=1e-9)
+    assert values["phase_margin_deg"][0] == pytest.approx(180.0 + np.degrees(np.angle(loop(wc)) - wc * p["tau"]),
+                                                          rel=1e-9)
+    assert np.isnan(values["wc"][1]) and np.isnan(values["phase_margin_deg"][1])
