@@ -45,11 +45,11 @@ def _shaped_noise(rng, n, h, bandwidths, rms):
     return rms * x / x.std()
 
 
-def campaign(*, seed, crossovers, noise=0.3, duration=85.485, warm_up=20.0):
+def campaign(*, seed, crossovers, noise=0.3, output="vehicle", duration=85.485, warm_up=20.0):
     """One run per entry of ``crossovers`` (the target crossover in rad/s, the condition being
     its value as text); per-run pilots drawn around TL 0.5 s, TI 1.2 s, wn 12 rad/s, zeta 0.3,
     tau 0.17 s, the gain set for the target crossover. ``noise`` scales the remnant (rms 0.5
-    of the forcing's) and the gusts (0.33)."""
+    of the forcing's) and the gusts (0.33). ``output``: ``"vehicle"`` (y) or ``"pilot"`` (u)."""
     rng = np.random.default_rng(seed)
     h = DT / FINE
     n_fine = int(round((duration + warm_up) / h)) + 1
@@ -88,16 +88,18 @@ def campaign(*, seed, crossovers, noise=0.3, duration=85.485, warm_up=20.0):
     perceived = np.zeros((runs, longest + 1))  # a ring buffer of e + n_e
     lag = np.array(delays)
     rows = np.arange(runs)
-    e, y = np.zeros((runs, n_fine)), np.zeros((runs, n_fine))
+    e, y, stick = np.zeros((runs, n_fine)), np.zeros((runs, n_fine)), np.zeros((runs, n_fine))
     for i in range(n_fine):
         v = perceived[rows, (i - lag) % (longest + 1)]  # e + n_e, tau earlier (0 before the start)
         u = np.einsum("rj,rj->r", Cp, xp) + Dp * v
+        stick[:, i] = u
         y[:, i] = xc @ Cc + Dc * u + gust[:, i]
         e[:, i] = forcing[:, i] - y[:, i]
         perceived[:, i % (longest + 1)] = e[:, i] + remnant[:, i]
         xp = np.einsum("rjk,rk->rj", Ap, xp) + Bp * v[:, None]
         xc = xc @ Ac.T + np.outer(u, Bc)
     record = slice(int(round(warm_up / h)), n_fine, FINE)
-    return stack_runs([{"input": e[r, record], "output": y[r, record], "forcing": forcing[r, record]}
+    measured = {"vehicle": y, "pilot": stick}[output]
+    return stack_runs([{"input": e[r, record], "output": measured[r, record], "forcing": forcing[r, record]}
                        for r in range(runs)], dt=DT, names=[f"independent{r}" for r in range(runs)],
                       conditions=[f"{wc:g}" for wc in crossovers], truth=truth)
