@@ -109,17 +109,20 @@ def test_light_campaign_meets_the_aim():
     assert np.median(np.abs(crossover["phase_margin_deg"] - truth_pm)) <= 3.0
 
 
-def test_real_first_order_trials(cphs_dir):
+@pytest.mark.parametrize("closed_loop", [False, True])
+def test_real_first_order_trials(cphs_dir, closed_loop):
     # Issue 3 target 5 on two trials per person of the cphs2017 fo task (Yc = 1/s, 60 Hz):
     # every trial converges, delays are plausible, the fitted Yp agrees with the Fourier ratio
     # U/E at the excited sines over the two steady periods (the data set's non-parametric
     # reference), and one person's crossovers agree. Measured before commit 4bb2d18: tau 0.243, 0.086 (flagged
     # delay_identifiable False), 0.163, 0.152 s; median differences 0.8-2.3 dB and 3-24 deg.
+    # Closed loop from the disturbance at the plant input (README): tau 0.109, 0.132, 0.233, 0.168 s.
     import pvid_jax as pv
 
     files = [f for person in ("dp", "ef") for f in sorted(cphs_dir.glob(f"{person}/*_fo_*.csv"))[:2]]
-    runs = pv.load_runs(files, input="ref - q", output="inp", columns="time,realtime,ref,inp,dis,q")
-    fit = fit_oe(runs, model="precision", plant=((1.0,), (1.0, 0.0)))
+    runs = pv.load_runs(files, input="ref - q", output="inp", columns="time,realtime,ref,inp,dis,q", forcing="dis")
+    loop = dict(closed_loop=True, forcing_enters="plant-input") if closed_loop else {}
+    fit = fit_oe(runs, model="precision", plant=((1.0,), (1.0, 0.0)), **loop)
     assert np.all(fit.converged)
     assert np.all((fit.tau > 0.07) & (fit.tau < 0.45))  # "roughly 0.1-0.45 s"
     assert not np.any(fit.delay_identifiable[fit.tau < 0.1])  # the low one is flagged
