@@ -15,12 +15,28 @@ For a least-squares estimate with residuals r (length M) and Jacobian J = dr/dth
   residual spectrum is non-negative and its variance bounded; with white residuals the
   correction reduces to the Cramér-Rao bound.
 
+- **Ljung-Box** portmanteau test of whiteness (Ljung & Box 1978), for the residual analysis.
+
 All NumPy; one run at a time.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from scipy import stats
+
+
+def ljung_box(x, *, lags: int, fitted: int = 0) -> float:
+    """p-value of the Ljung-Box statistic Q = n(n+2) Σ_{k<=lags} ρ_k²/(n-k) of the series x
+    against chi² with ``lags - fitted`` degrees of freedom (``fitted``: ARMA parameters
+    estimated from x, e.g. a noise model's). Small: x is not white."""
+    x = np.asarray(x, float)
+    x = x - x.mean()
+    n = x.size
+    k = np.arange(1, lags + 1)
+    rho = np.array([np.dot(x[:-j], x[j:]) for j in k]) / np.dot(x, x)
+    q = n * (n + 2) * np.sum(rho**2 / (n - k))
+    return float(stats.chi2.sf(q, lags - fitted))
 
 
 def cramer_rao(jacobian, residual, *, n_linear: int = 0):

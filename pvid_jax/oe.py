@@ -1327,6 +1327,13 @@ class OEFit:
         residual_variance: ``[runs]`` variance of the one-step prediction errors in output units².
         vaf: ``[runs]`` variance accounted for, 1 - var(y - ŷ)/var(y), ŷ the simulated output.
         r2: ``[runs]`` 1 - Σ(y - ŷ)²/Σy² (the seed's Eq. 14 form) of the simulated output.
+        whiteness_p: ``[runs]`` residual analysis: the Ljung-Box p-value of the whitened
+            one-step prediction errors over :data:`WHITENESS_LAGS` lags, less the noise
+            model's parameters (the smallest over the measured channels, times their number).
+            Small (say < 0.01): the noise model has not whitened the errors. The standard
+            errors allow for that (Morelli's correction), but a direct fit on closed-loop data
+            is consistent only with a noise model that does whiten them: compare with
+            ``closed_loop=True`` (README, "Noisy, closed-loop data").
         stderr: name -> ``[runs]`` standard errors with Morelli's correction for coloured
             residuals (the reported default); stderr_cramer_rao: the uncorrected bounds.
         covariance, covariance_cramer_rao: ``[runs, P, P]`` over ``model.param_names``.
@@ -1353,6 +1360,7 @@ class OEFit:
     residual_variance: np.ndarray
     vaf: np.ndarray
     r2: np.ndarray
+    whiteness_p: np.ndarray
     stderr: dict
     stderr_cramer_rao: dict
     covariance: np.ndarray
@@ -1678,6 +1686,10 @@ def _best_starts(cfg: _Config, z, cost, code, burn_in: float):
     return best, code, finite & (code == _RESULT_NAMES.index("successful"))
 
 
+WHITENESS_LAGS = 20
+"""Lags of :attr:`OEFit.whiteness_p`'s Ljung-Box test (MATLAB's ``resid`` plots 25)."""
+
+
 def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs, start_converged, start_steps, delays,
               converged,
               residual, simulation_error, beta, jac_z, *, settings):
@@ -1696,6 +1708,7 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
     variance = np.full(n_runs, np.nan)
     vaf = np.full(n_runs, np.nan)
     r2 = np.full(n_runs, np.nan)
+    whiteness_p = np.full(n_runs, np.nan)
     for i in range(n_runs):
         J = jac_z[i]
         if not np.all(np.isfinite(J)) or not np.all(np.isfinite(residual[i])):
@@ -1711,6 +1724,9 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
         err = simulation_error[i, 0, used]
         vaf[i] = 1.0 - np.var(err) / np.var(y)
         r2[i] = 1.0 - np.sum(err**2) / np.sum(y**2)
+        per_channel = [_uncertainty.ljung_box(r[used], lags=WHITENESS_LAGS, fitted=cfg.noise[1] + cfg.noise[2])
+                       for r in np.reshape(residual[i], (channels, -1))]
+        whiteness_p[i] = min(1.0, channels * min(per_channel))
     sd = np.sqrt(np.clip(np.diagonal(cov, axis1=1, axis2=2), 0, None))
     sd_cr = np.sqrt(np.clip(np.diagonal(cov_cr, axis1=1, axis2=2), 0, None))
     corr = np.stack([_uncertainty.correlation(c) for c in cov])
@@ -1729,7 +1745,7 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
         result=tuple(_RESULT_NAMES[c] for c in code_best), n_steps=np.asarray(steps), cost=cost_best,
         start_costs=start_costs, start_converged=start_converged, start_steps=np.asarray(start_steps),
         start_delays=np.asarray(delays),
-        residual_variance=variance, vaf=vaf, r2=r2,
+        residual_variance=variance, vaf=vaf, r2=r2, whiteness_p=whiteness_p,
         stderr={n: sd[:, j] for j, n in enumerate(model.param_names)},
         stderr_cramer_rao={n: sd_cr[:, j] for j, n in enumerate(model.param_names)},
         covariance=cov, covariance_cramer_rao=cov_cr, correlation=corr, delay_identifiable=identifiable,

@@ -269,3 +269,23 @@ def test_default_lags_and_correlation():
     with np.errstate(invalid="ignore"):
         bad = _uncertainty.correlation([[0.0, 0.0], [0.0, 1.0]])
     assert np.isnan(bad[0, 0]) and bad[1, 1] == 1.0
+
+
+def test_ljung_box_has_its_chi2_law_on_white_noise_and_rejects_ar1():
+    # The invariant: under whiteness Q ~ chi2(lags - fitted), so p-values are uniform. 4000
+    # Gaussian series of 1000 samples: the share below 0.05 within 4.4 binomial s.d. of 0.05,
+    # and a Kolmogorov-Smirnov test of uniformity not rejected; an AR(1) series (pole 0.3),
+    # whose lag-1 correlation is 0.3, rejected beyond doubt. The fitted dof: residuals of an
+    # AR(1) fitted by least squares against chi2(lags - 1).
+    rng = np.random.default_rng(5)
+    white = rng.standard_normal((4000, 1000))
+    p = np.array([_uncertainty.ljung_box(x, lags=20) for x in white])
+    assert abs(np.mean(p < 0.05) - 0.05) < 4.4 * np.sqrt(0.05 * 0.95 / p.size)
+    assert scipy.stats.kstest(p, "uniform").pvalue > 1e-3
+    coloured = scipy.signal.lfilter([1.0], [1.0, -0.3], white[:20], axis=1)
+    assert all(_uncertainty.ljung_box(x, lags=20) < 1e-6 for x in coloured)
+    fitted = []
+    for x in scipy.signal.lfilter([1.0], [1.0, -0.5], white[:2000], axis=1):
+        a = np.dot(x[1:], x[:-1]) / np.dot(x[:-1], x[:-1])
+        fitted.append(_uncertainty.ljung_box(x[1:] - a * x[:-1], lags=20, fitted=1))
+    assert abs(np.mean(np.array(fitted) < 0.05) - 0.05) < 4.4 * np.sqrt(0.05 * 0.95 / len(fitted))

@@ -6,6 +6,7 @@ runs (issue 3, targets 2-4). Each fixture is one batched fit, shared by its test
 
 import numpy as np
 import pytest
+import scipy.stats
 
 from pvid_jax import fit_arx, synthetic
 from pvid_jax.oe import fit_oe
@@ -35,6 +36,18 @@ def test_white_noise_default_is_unbiased_and_no_worse_than_arx8(white):
     assert np.median(np.abs(error)) <= np.median(np.abs(arx_error))
     truth_tau = np.array([t["tau"] for t in runs.truth])
     assert abs(np.mean(fit.tau - truth_tau)) < 2.5 * np.std(fit.tau, ddof=1) / np.sqrt(N_WHITE)
+
+
+def test_residual_analysis_tells_a_whitening_noise_model_from_none(white):
+    # The seed loop's noise is white at the pilot output, so the vehicle output's error is
+    # integrated white noise: ARMA(1,1) whitens it exactly and the Ljung-Box p-values are
+    # uniform (measured: 0.10-0.96 over the 24 runs); plain output error leaves it integrated
+    # (measured: p = 0 on every run).
+    runs, fit, _ = white
+    assert np.sum(fit.whiteness_p < 0.01) <= 2
+    assert scipy.stats.kstest(fit.whiteness_p, "uniform").pvalue > 1e-3
+    plain = fit_oe(runs.select(list(range(8))), model="crossover-nm", noise_model=None)
+    assert np.all(plain.whiteness_p < 1e-10)
 
 
 def test_white_noise_closed_loop_is_unbiased(white):
