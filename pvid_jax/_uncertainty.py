@@ -26,6 +26,10 @@ import numpy as np
 from scipy import stats
 
 
+WHITENESS_LAGS = 20
+"""Lags of the residual analysis' Ljung-Box test (MATLAB's ``resid`` plots 25)."""
+
+
 def ljung_box(x, *, lags: int, fitted: int = 0) -> float:
     """p-value of the Ljung-Box statistic Q = n(n+2) Σ_{k<=lags} ρ_k²/(n-k) of the series x
     against chi² with ``lags - fitted`` degrees of freedom (``fitted``: ARMA parameters

@@ -162,6 +162,9 @@ class FitSummary:
         wc (rad/s), phase_margin_deg (deg), tau_e (s): ``[runs]`` crossover of the open loop
             (the model times the plant when one is given).
         vaf (%), r2: ``[runs]``.
+        whiteness_p: ``[runs]`` Ljung-Box p-value of the one-step prediction errors (OE:
+            ``OEFit.whiteness_p``; ARX: y minus its one-step prediction, 20 lags less the
+            fitted a coefficients). Small: the errors are coloured (README, residual analysis).
         omega: ``[freqs]`` rad/s; response: ``[runs, freqs]`` complex open-loop response
             (for ARX at nu' = omega in the w' plane).
         prediction: ``[runs, samples]`` model output (ARX: one-step prediction; OE: simulated),
@@ -182,6 +185,7 @@ class FitSummary:
     tau_e: np.ndarray
     vaf: np.ndarray
     r2: np.ndarray
+    whiteness_p: np.ndarray
     omega: np.ndarray
     response: np.ndarray
     prediction: np.ndarray
@@ -238,6 +242,7 @@ def _arx_standard_errors(runs, fit, index: int, structure) -> tuple[np.ndarray, 
 
 def fit_arx_summary(runs, *, entry: int, plant=None, omega=CURVE_OMEGA) -> FitSummary:
     """ARX (Table 1 ``entry``, with bias) on every run, read through w', as a :class:`FitSummary`."""
+    from pvid_jax._uncertainty import WHITENESS_LAGS, ljung_box
     from pvid_jax.analysis import crossover_of
     from pvid_jax.arx import fit_arx
     from pvid_jax.sampled import freqresp, table1
@@ -250,6 +255,7 @@ def fit_arx_summary(runs, *, entry: int, plant=None, omega=CURVE_OMEGA) -> FitSu
     params = np.concatenate([fit.a if not integrator else np.zeros((runs.n_runs, 0)), fit.b, fit.bias[:, None]], axis=1)
     stderr = np.full_like(params, np.nan)
     vaf = np.full(runs.n_runs, np.nan)
+    whiteness = np.full(runs.n_runs, np.nan)
     prediction = np.full(runs.output.shape, np.nan)
     wc, pm, tau_e = (np.full(runs.n_runs, np.nan) for _ in range(3))
     converged = np.all(np.isfinite(params), axis=1) & np.isfinite(fit.r2)
@@ -261,6 +267,8 @@ def fit_arx_summary(runs, *, entry: int, plant=None, omega=CURVE_OMEGA) -> FitSu
                                                          runs.input[i, :length], runs.output[i, :length])
         if converged[i]:
             stderr[i], vaf[i] = _arx_standard_errors(runs, fit, i, structure)
+            error = (runs.output[i, :length] - prediction[i, :length])[runs.mask[i, :length]]
+            whiteness[i] = ljung_box(error[np.isfinite(error)], lags=WHITENESS_LAGS, fitted=np.size(model.a))
             if plant is None:
                 c = model.crossover()
             else:
@@ -270,7 +278,7 @@ def fit_arx_summary(runs, *, entry: int, plant=None, omega=CURVE_OMEGA) -> FitSu
     return FitSummary(
         model=f"arx:{entry}", method="arx", param_names=names, params=params, stderr=stderr,
         converged=converged, tau=np.full(runs.n_runs, np.nan), wc=wc, phase_margin_deg=pm, tau_e=tau_e,
-        vaf=vaf, r2=np.asarray(fit.r2, float), omega=np.asarray(omega), response=response,
+        vaf=vaf, r2=np.asarray(fit.r2, float), whiteness_p=whiteness, omega=np.asarray(omega), response=response,
         prediction=prediction, prediction_label=f"ARX entry {entry}, one-step prediction",
         messages=messages, coefficients={"a": fit.a, "b": fit.b, "bias": fit.bias},
     )
@@ -305,7 +313,8 @@ def fit_oe_summary(runs, *, model: str, delay: str = "cubic", starts: int = 8, c
         model=model, method="oe", param_names=names, params=stack("params"), stderr=stack("stderr"),
         converged=stack("converged").astype(bool), tau=stack("tau"), wc=stack("wc"),
         phase_margin_deg=stack("phase_margin_deg"), tau_e=stack("tau_e"), vaf=stack("vaf"), r2=stack("r2"),
-        omega=np.asarray(omega), response=stack("response"), prediction=stack("prediction"),
+        whiteness_p=np.asarray(fit.whiteness_p, float), omega=np.asarray(omega), response=stack("response"),
+        prediction=stack("prediction"),
         prediction_label=f"output error ({model}), simulated",
         messages=[r["message"] for r in per_run],
     )
@@ -954,16 +963,18 @@ def _run_document(summary: FitSummary, runs, i: int) -> dict:
         "stderr": dict(zip(summary.param_names, summary.stderr[i].tolist())),
         "tau": summary.tau[i], "wc": summary.wc[i], "phase_margin_deg": summary.phase_margin_deg[i],
         "tau_e": summary.tau_e[i], "vaf": summary.vaf[i], "r2": summary.r2[i],
-        "samples": int(runs.lengths[i]),
+        "whiteness_p": summary.whiteness_p[i], "samples": int(runs.lengths[i]),
     }
 
 
 def _fit_summary_text(summary: FitSummary, runs, statistics: dict, comparison: dict | None) -> str:
     from pvid_jax import report
 
-    header = ["run", "condition", "converged", "wc (rad/s)", "PM (deg)", "tau_e (s)", "tau (s)", "VAF (%)", "R²"]
+    header = ["run", "condition", "converged", "wc (rad/s)", "PM (deg)", "tau_e (s)", "tau (s)", "VAF (%)", "R²",
+              "white p"]
     rows = [[runs.names[i], runs.conditions[i] or "", bool(summary.converged[i]), summary.wc[i],
-             summary.phase_margin_deg[i], summary.tau_e[i], summary.tau[i], summary.vaf[i], summary.r2[i]]
+             summary.phase_margin_deg[i], summary.tau_e[i], summary.tau[i], summary.vaf[i], summary.r2[i],
+             summary.whiteness_p[i]]
             for i in range(runs.n_runs)]
     lines = [report.format_table(header, rows, title=f"pvid fit: model {summary.model}, {runs.n_runs} run(s), "
                                                      f"dt = {runs.dt:.6g} s")]

@@ -1328,7 +1328,7 @@ class OEFit:
         vaf: ``[runs]`` variance accounted for, 1 - var(y - ŷ)/var(y), ŷ the simulated output.
         r2: ``[runs]`` 1 - Σ(y - ŷ)²/Σy² (the seed's Eq. 14 form) of the simulated output.
         whiteness_p: ``[runs]`` residual analysis: the Ljung-Box p-value of the whitened
-            one-step prediction errors over :data:`WHITENESS_LAGS` lags, less the noise
+            one-step prediction errors over 20 lags, less the noise
             model's parameters (the smallest over the measured channels, times their number).
             Small (say < 0.01): the noise model has not whitened the errors. The standard
             errors allow for that (Morelli's correction), but a direct fit on closed-loop data
@@ -1686,10 +1686,6 @@ def _best_starts(cfg: _Config, z, cost, code, burn_in: float):
     return best, code, finite & (code == _RESULT_NAMES.index("successful"))
 
 
-WHITENESS_LAGS = 20
-"""Lags of :attr:`OEFit.whiteness_p`'s Ljung-Box test (MATLAB's ``resid`` plots 25)."""
-
-
 def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs, start_converged, start_steps, delays,
               converged,
               residual, simulation_error, beta, jac_z, *, settings):
@@ -1724,7 +1720,7 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
         err = simulation_error[i, 0, used]
         vaf[i] = 1.0 - np.var(err) / np.var(y)
         r2[i] = 1.0 - np.sum(err**2) / np.sum(y**2)
-        per_channel = [_uncertainty.ljung_box(r[used], lags=WHITENESS_LAGS, fitted=cfg.noise[1] + cfg.noise[2])
+        per_channel = [_uncertainty.ljung_box(r[used], lags=_uncertainty.WHITENESS_LAGS, fitted=cfg.noise[1] + cfg.noise[2])
                        for r in np.reshape(residual[i], (channels, -1))]
         whiteness_p[i] = min(1.0, channels * min(per_channel))
     sd = np.sqrt(np.clip(np.diagonal(cov, axis1=1, axis2=2), 0, None))

@@ -245,7 +245,8 @@ def test_fit_json_document_and_report(campaign_folder, clean_campaign, tmp_path)
     truth = np.array([t["wc"] for t in runs.truth])
     for record, true_wc in zip(document["runs"], truth):
         assert set(record) >= {"file", "condition", "converged", "params", "stderr", "tau", "wc",
-                               "phase_margin_deg", "tau_e", "vaf", "r2"}
+                               "phase_margin_deg", "tau_e", "vaf", "r2", "whiteness_p"}
+        assert 0.0 <= record["whiteness_p"] <= 1.0
         assert record["converged"] is True
         assert list(record["params"]) == ["a1", "a2", "a3", "b1", "b2", "b3", "B"] == list(record["stderr"])
         assert record["tau"] is None  # ARX has no delay parameter
