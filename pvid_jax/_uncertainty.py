@@ -33,12 +33,16 @@ WHITENESS_LAGS = 20
 def ljung_box(x, *, lags: int, fitted: int = 0) -> float:
     """p-value of the Ljung-Box statistic Q = n(n+2) Σ_{k<=lags} ρ_k²/(n-k) of the series x
     against chi² with ``lags - fitted`` degrees of freedom (``fitted``: ARMA parameters
-    estimated from x, e.g. a noise model's). Small: x is not white."""
+    estimated from x, e.g. a noise model's). Small: x is not white. NaN for a series of
+    ``lags`` samples or fewer, or one without variance."""
     x = np.asarray(x, float)
     x = x - x.mean()
     n = x.size
+    power = np.dot(x, x)
+    if n <= lags or not power > 0:
+        return float("nan")
     k = np.arange(1, lags + 1)
-    rho = np.array([np.dot(x[:-j], x[j:]) for j in k]) / np.dot(x, x)
+    rho = np.array([np.dot(x[:-j], x[j:]) for j in k]) / power
     q = n * (n + 2) * np.sum(rho**2 / (n - k))
     return float(stats.chi2.sf(q, lags - fitted))
 

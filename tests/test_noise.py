@@ -289,3 +289,5 @@ def test_ljung_box_has_its_chi2_law_on_white_noise_and_rejects_ar1():
         a = np.dot(x[1:], x[:-1]) / np.dot(x[:-1], x[:-1])
         fitted.append(_uncertainty.ljung_box(x[1:] - a * x[:-1], lags=20, fitted=1))
     assert abs(np.mean(np.array(fitted) < 0.05) - 0.05) < 4.4 * np.sqrt(0.05 * 0.95 / len(fitted))
+    assert np.isnan(_uncertainty.ljung_box(np.ones(100), lags=20))  # no variance: no test
+    assert np.isnan(_uncertainty.ljung_box(white[0, :20], lags=20))  # too short
