@@ -268,7 +268,8 @@ def fit_arx_summary(runs, *, entry: int, plant=None, omega=CURVE_OMEGA) -> FitSu
         if converged[i]:
             stderr[i], vaf[i] = _arx_standard_errors(runs, fit, i, structure)
             error = (runs.output[i, :length] - prediction[i, :length])[runs.mask[i, :length]]
-            whiteness[i] = ljung_box(error[np.isfinite(error)], lags=WHITENESS_LAGS, fitted=np.size(model.a))
+            whiteness[i] = ljung_box(error[np.isfinite(error)], lags=WHITENESS_LAGS,
+                                      fitted=0 if integrator else structure.n_a)
             if plant is None:
                 c = model.crossover()
             else:

@@ -1720,9 +1720,10 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
         err = simulation_error[i, 0, used]
         vaf[i] = 1.0 - np.var(err) / np.var(y)
         r2[i] = 1.0 - np.sum(err**2) / np.sum(y**2)
-        per_channel = [_uncertainty.ljung_box(r[used], lags=_uncertainty.WHITENESS_LAGS, fitted=cfg.noise[1] + cfg.noise[2])
+        per_channel = [_uncertainty.ljung_box(r[used], lags=_uncertainty.WHITENESS_LAGS,
+                                              fitted=cfg.noise[1] + cfg.noise[2])
                        for r in np.reshape(residual[i], (channels, -1))]
-        whiteness_p[i] = min(1.0, channels * min(per_channel))
+        whiteness_p[i] = min(1.0, channels * np.min(per_channel))  # NaN if any channel has no test
     sd = np.sqrt(np.clip(np.diagonal(cov, axis1=1, axis2=2), 0, None))
     sd_cr = np.sqrt(np.clip(np.diagonal(cov_cr, axis1=1, axis2=2), 0, None))
     corr = np.stack([_uncertainty.correlation(c) for c in cov])

@@ -173,7 +173,6 @@ def test_a_delay_longer_than_the_burn_in_is_flagged(burn_in, flagged):
         assert fit.tau[0] == pytest.approx(1.0, abs=1e-3)
 
 
-
 def test_crossover_of_a_start_that_ran_off_is_nan_without_a_warning():
     # Row 1 is a lane of a closed-loop fit that ran off (independent campaign, noise 1.0): its
     # Newton refinement overflows. The Pade range check evaluates such lanes: NaN, and no
