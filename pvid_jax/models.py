@@ -179,7 +179,8 @@ class Model:
 
     Attributes:
         name: the model's name (``"crossover-nm"``, ``"table1:8"``, ``"rational(1,3,integrator)"``).
-        param_names: parameter names in the order of the unconstrained vector z.
+        param_names: parameter names in the order of the unconstrained vector z; the first
+            is the gain, a positive factor of H(s) (the fit relies on it).
         transforms: per parameter, ``"positive"`` (exp), ``"delay"`` (0.1 s·softplus) or
             ``"real"`` (identity); with :attr:`nyquist` set, each (wn, zeta) pair of
             :attr:`second_order_pairs` takes the primary-strip transform instead.

@@ -84,6 +84,13 @@ class _Config:
     def channels(self) -> int:
         return 2 if (self.closed_loop and self.plant is not None) else 1
 
+    @property
+    def gain_is_linear(self) -> bool:
+        """Whether the simulated output is exp(z[0]) times something free of z[0]: the model's
+        first parameter is its gain (:class:`~pvid_jax.models.Model`), log-parametrised, and
+        no loop is closed around it."""
+        return not self.closed_loop and self.model.transforms[0] == "positive"
+
 
 def _parse_delay(delay) -> tuple[str, int]:
     if delay in _HOLDS:
@@ -308,15 +315,21 @@ def _linearization(z, data, cfg: _Config):
     is the same Jacobian (to rounding) as forward passes through the target and every column
     of :func:`_system`, for less: a 32-lane iteration of :func:`_lm_pool` on the clean campaign
     (precision-k/s, 1026 samples) took 20.3 -> 14.8 ms plain, 44 -> 23-25 ms with ARMA(1,1).
+    Open loop, the output is linear in the gain, so its column is the simulated output itself:
+    one tangent fewer (32 lanes of the noisy campaign, plain: 11.3 -> 10.5 ms).
     """
     z_model, z_noise = z[: cfg.n_model], z[cfg.n_model:]
-    arrays, d_arrays, lag = _forward_mode(lambda x: _channels(x, data, cfg, forward_only=True), z_model, 0,
-                                          has_aux=True)
+    first = 1 if cfg.gain_is_linear else 0
+    channels_of = lambda x: _channels(jnp.concatenate([z_model[:first], x]), data, cfg, forward_only=True)
+    arrays, d_arrays, lag = _forward_mode(channels_of, z_model[first:], 0, has_aux=True)
     t, Phi = _system(z, data, cfg, discs=_discs(arrays, lag))[:2]
     gram_solve = _gram_solver(Phi, cfg.ridge)
     beta = gram_solve(Phi.T @ t)
     errors_of = lambda a: _errors_at(_discs(a, lag), data, cfg, beta)
     errors, d_errors = jax.vmap(lambda d: jax.jvp(errors_of, (arrays,), (d,)), out_axes=(None, 2))(d_arrays)
+    if first:  # d errors / d log(gain) = -(the simulated output), no tangent simulation needed
+        simulated = data["y"] - errors - beta[Phi.shape[1] - errors.shape[0]:, None]
+        d_errors = jnp.concatenate([-simulated[:, :, None], d_errors], axis=2)
     d_model = jnp.concatenate([_whitened(cfg, z_noise, d_errors[c], data, c) for c in range(errors.shape[0])])
     d_error = d_model
     if z_noise.shape[0]:
