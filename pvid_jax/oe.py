@@ -1087,18 +1087,16 @@ def _initial_estimates(runs: Runs, cfg: _Config, *, init, starts, delay_range, i
     else:
         raise ValueError(f"Unknown init: {init!r}. It needs to be 'arx' or a dict of parameter values")
     for i in range(runs.n_runs):
-        for k, tau in enumerate(delays):
-            if isinstance(init, dict):
-                p = {name: float(np.asarray(value, float).reshape(-1)[i if np.size(value) > 1 else 0])
-                     for name, value in init.items()}
-                if model.delay and "tau" not in init:
-                    p["tau"] = tau
-            else:
-                plant_gain = abs(_plant_response(plant, np.array([wc0[i]]))[0])
-                p = model.default_params(crossover=float(wc0[i]), magnitude=1.0 / plant_gain,
-                                         tau=float(tau) if model.delay else 0.15,
-                                         neuromuscular=_arx_shape_guess(arx, i, wc0[i], runs.dt))
-            starts_z[i, k, : model.n_params] = model.to_unconstrained(p)
+        if isinstance(init, dict):
+            p = {name: float(np.asarray(value, float).reshape(-1)[i if np.size(value) > 1 else 0])
+                 for name, value in init.items()}
+        else:  # once per run: the start delays leave the magnitude, so the gain, as it is
+            plant_gain = abs(_plant_response(plant, np.array([wc0[i]]))[0])
+            p = model.default_params(crossover=float(wc0[i]), magnitude=1.0 / plant_gain,
+                                     neuromuscular=_arx_shape_guess(arx, i, wc0[i], runs.dt))
+        if model.delay and not (isinstance(init, dict) and "tau" in init):
+            p["tau"] = delays
+        starts_z[i, :, : model.n_params] = model.to_unconstrained(p)
     fallback = starts_z.copy()
     if init == "arx":
         target_phase = np.unwrap(np.angle(response), axis=-1)
