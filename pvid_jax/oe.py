@@ -1007,6 +1007,12 @@ def _arx_shape_guess(arx, i, crossover, dt):
     return fallback if best is None else best[0]
 
 
+START_FIT_CHUNK = 512
+"""Lanes of the frequency-domain start fit solved together: each group runs until its slowest
+lane is done (a third of the 344 lanes of a 43-run campaign reach the 60-step limit), so a
+few large groups do the same work in fewer, larger operations (43 runs: 0.90 -> 0.68 s with
+groups of 32). Bounds memory for campaigns of thousands of runs."""
+
 START_PRIOR = 0.05
 """Weight of the start fit's pull towards the model's default start, per unconstrained
 (log) parameter: one e-fold costs as much as a 5 % misfit at one frequency. Without it a
@@ -1045,7 +1051,7 @@ def _freq_fit_batch(z0, grid, log_target, weights, *, model, tau_index, max_step
     runs, starts = z0.shape[:2]
     lanes = (jnp.reshape(z0, (runs * starts, -1)), jnp.repeat(log_target, starts, axis=0),
              jnp.repeat(weights, starts, axis=0))
-    out = _chunked_map(lambda lane: one(*lane), lanes, LANE_CHUNK)
+    out = _chunked_map(lambda lane: one(*lane), lanes, START_FIT_CHUNK)
     return jnp.reshape(out, (runs, starts, -1))
 
 
