@@ -652,9 +652,28 @@ def _nothing_kept(runs: int, shapes):
     return jnp.full(runs, -1, jnp.int32), tuple(jnp.full((runs,) + v.shape, jnp.nan, v.dtype) for v in shapes)
 
 
+def _residual_with_kaufman_jacobian(cfg: _Config):
+    """``(z, data) -> _residual(z, data, cfg)`` whose derivative in z is Kaufman's Jacobian
+    (:func:`_linearization`): what the optimistix solvers differentiate. It has the cost's
+    gradient exactly (Jᵀr), and it is cheaper to compile and to evaluate than forward mode
+    through every column of :func:`_system`."""
+
+    @jax.custom_jvp
+    def residual(z, data):
+        return _residual(z, data, cfg)
+
+    @residual.defjvp
+    def _(primals, tangents):
+        z, data = primals
+        r, J = _linearization(z, data, cfg)[:2]
+        return r, J @ tangents[0]
+
+    return residual
+
+
 def _solve_one(z0, fallback, data, cfg, solver, max_steps, rtol, atol):
     """An optimistix solver on one run and start (from the fallback if z0 cannot be simulated)."""
-    fn = lambda z, args: _residual(z, args, cfg)
+    fn = _residual_with_kaufman_jacobian(cfg)
     z0 = jnp.where(jnp.isfinite(_cost_of(fn(z0, data))), z0, fallback)
     sol = optx.least_squares(fn, _make_solver(solver, rtol, atol), z0, args=data, max_steps=max_steps,
                              throw=False, options={"jac": "fwd"})
@@ -1548,7 +1567,8 @@ def fit_oe(
             ``noise_model=None`` its steps are geodesically accelerated), ``"optimistix-lm"``,
             ``"gauss-newton"``, ``"dogleg"`` (optimistix; the last two with an SVD linear
             solve), or minimisers of the sum of squares: ``"bfgs"``, ``"lbfgs"``,
-            ``"adam"`` (optax). Each runs per lane, not pooled. Measured on the seed loop, 2
+            ``"adam"`` (optax). Each runs per lane, not pooled, and differentiates the
+            residual by the same Kaufman Jacobian as ``"lm"``. Measured on the seed loop, 2
             starts: noise-free, all but ``"adam"`` (200 steps, flagged) reach tau = 0.1502 s,
             ``"optimistix-lm"`` without meeting its step tolerance (flagged: the noise
             polynomials are free on noise-free data); with white noise ``"gauss-newton"``,

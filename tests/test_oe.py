@@ -63,7 +63,7 @@ def test_seed_loop_noise_free_optimistix_solvers(solver):
     # optimistix's Gauss-Newton and dogleg from the same starts. The ARMA(1,1) noise model
     # starts white (c = d = 0), where its two columns of the Jacobian are collinear, so these
     # solvers need a least-squares (SVD) linear solve; with QR both stopped "singular" at step 2.
-    # Measured: tau 0.15019 s, crossover +0.004 % with either.
+    # Measured: tau 0.15017 s (Gauss-Newton), 0.15019 s (dogleg), crossover within 0.004 %.
     runs = synthetic.seed_loop()
     fit = fit_oe(runs, model="crossover-nm", starts=2, solver=solver)
     assert fit.converged[0]
