@@ -58,12 +58,14 @@ def test_seed_loop_noise_free_other_holds(delay, expected_tau):
     assert fit.crossover()["wc"][0] == pytest.approx(runs.truth[0]["wc"], rel=3e-3)
 
 
-@pytest.mark.parametrize("solver", ["gauss-newton", "dogleg"])
+@pytest.mark.parametrize("solver", ["gauss-newton", "dogleg", "lbfgs"])
 def test_seed_loop_noise_free_optimistix_solvers(solver):
     # optimistix's Gauss-Newton and dogleg from the same starts. The ARMA(1,1) noise model
     # starts white (c = d = 0), where its two columns of the Jacobian are collinear, so these
     # solvers need a least-squares (SVD) linear solve; with QR both stopped "singular" at step 2.
     # Measured: tau 0.15017 s (Gauss-Newton), 0.15019 s (dogleg), crossover within 0.004 %.
+    # L-BFGS minimises the sum of squares instead (its gradient through the custom JVP's
+    # transpose): tau 0.15027 s, crossover +0.005 %, 64 steps.
     runs = synthetic.seed_loop()
     fit = fit_oe(runs, model="crossover-nm", starts=2, solver=solver)
     assert fit.converged[0]
