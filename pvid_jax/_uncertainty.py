@@ -30,6 +30,17 @@ WHITENESS_LAGS = 20
 """Lags of the residual analysis' Ljung-Box test (MATLAB's ``resid`` plots 25)."""
 
 
+def _fft_size(n: int) -> int:
+    """A power of two of at least 2n: circular correlation at it is linear for lags < n."""
+    return int(2 ** np.ceil(np.log2(2 * max(n, 1))))
+
+
+def _lagged_products(x, size: int):
+    """Σ_t x_t x_{t+k} for k = 0 .. size - 1 (by FFT; the linear sums for k < len(x) when
+    size >= 2 len(x), see :func:`_fft_size`)."""
+    return np.fft.irfft(np.abs(np.fft.rfft(x, size)) ** 2, size)
+
+
 def ljung_box(x, *, lags: int, fitted: int = 0) -> float:
     """p-value of the Ljung-Box statistic Q = n(n+2) Σ_{k<=lags} ρ_k²/(n-k) of the series x
     against chi² with ``lags - fitted`` degrees of freedom (``fitted``: ARMA parameters
@@ -38,11 +49,11 @@ def ljung_box(x, *, lags: int, fitted: int = 0) -> float:
     x = np.asarray(x, float)
     x = x - x.mean()
     n = x.size
-    power = np.dot(x, x)
-    if n <= lags or not power > 0:
+    products = _lagged_products(x, _fft_size(n))
+    if n <= lags or not products[0] > 0:
         return float("nan")
     k = np.arange(1, lags + 1)
-    rho = np.array([np.dot(x[:-j], x[j:]) for j in k]) / power
+    rho = products[k] / products[0]
     q = n * (n + 2) * np.sum(rho**2 / (n - k))
     return float(stats.chi2.sf(q, lags - fitted))
 
@@ -88,9 +99,8 @@ def morelli(jacobian, residual, *, segments=None, lags: int | None = None, n_lin
         start += length
         used = int(np.count_nonzero(rs))  # zero-weighted samples carry r = 0 exactly
         n_lags = default_lags(max(used, 1)) if lags is None else int(lags)
-        size = int(2 ** np.ceil(np.log2(2 * length)))
-        spectrum_r = np.fft.rfft(rs, size)
-        autocorrelation = np.fft.irfft(np.abs(spectrum_r) ** 2, size) / max(used, 1)
+        size = _fft_size(length)
+        autocorrelation = _lagged_products(rs, size) / max(used, 1)
         k = np.arange(size)
         lag = np.minimum(k, size - k)
         window = np.clip(1.0 - lag / n_lags, 0.0, None)
