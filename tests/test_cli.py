@@ -1,4 +1,4 @@
-"""End-to-end tests of the ``pvid`` command, each run in a subprocess.
+"""End-to-end tests of the ``pvid`` command, in subprocesses (the bad-input cases but one in this process).
 
 References (none of them the library's own code): scipy.stats.ranksums; the simulation
 truth of pvid_jax.synthetic; an ARX least-squares fit and its w' crossover written here with
@@ -6,6 +6,8 @@ NumPy; the seed loop's analytic crossover; Fourier coefficients of the cphs2017 
 computed here with NumPy; an analytic crossover-model response; the PNG format's header.
 """
 
+import contextlib
+import io
 import json
 import os
 import re
@@ -13,7 +15,6 @@ import struct
 import subprocess
 import sys
 import time
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -386,16 +387,35 @@ BAD_CASES = {
 }
 
 
+def pvid_in_process(*args):
+    """``pvid_jax.cli.main(ARGS)`` in this process, as a CompletedProcess (text)."""
+    from pvid_jax import cli
+
+    out, err = io.StringIO(), io.StringIO()
+    debug = os.environ.pop("PVID_DEBUG", None)
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                code = cli.main([str(a) for a in args])
+            except SystemExit as exit_:  # argparse's usage errors
+                code = exit_.code
+    finally:
+        if debug is not None:
+            os.environ["PVID_DEBUG"] = debug
+    return subprocess.CompletedProcess(args, code, out.getvalue(), err.getvalue())
+
+
 @pytest.fixture(scope="module")
 def bad_results(tmp_path_factory, clean_campaign):
-    """Every bad case run at once (they are independent): {case: (result, folder)}."""
+    """Every bad case: {case: (result, folder)}. One runs the ``pvid`` process, so that its exit
+    status and streams are checked end to end; the others call its entry point in this process
+    (a new process each costs seconds of imports)."""
     folder = tmp_path_factory.mktemp("bad")
     files = {k: str(v) for k, v in _bad_files(folder, clean_campaign).items()}
     argv = {case: [a.format(dir=folder, **files) for a in args] for case, (args, _) in BAD_CASES.items()}
     argv["rounded time, --dt given"] = argv["rounded time"] + ["--dt", repr(clean_campaign.dt)]
-    with ThreadPoolExecutor(max_workers=3) as pool:
-        futures = {case: pool.submit(pvid, "fit", *args) for case, args in argv.items()}
-    return {case: future.result() for case, future in futures.items()}, folder
+    results = {case: (pvid if case == "missing file" else pvid_in_process)("fit", *args) for case, args in argv.items()}
+    return results, folder
 
 
 @pytest.mark.parametrize("case", list(BAD_CASES))
