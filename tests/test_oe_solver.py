@@ -1,6 +1,7 @@
 """The output-error solver's mechanics: its Jacobian and covariance against finite
 differences, geodesic steps, batching, groups and threads, compilation, and its flags."""
 
+import functools
 import threading
 
 import jax
@@ -73,11 +74,16 @@ def test_solver_gradient_equals_finite_differences_of_the_projected_cost(setting
     start = dict(zip(model.param_names, (1.7, 9.0, 0.3, 0.17)))
     with jax.enable_x64(True):
         z = np.r_[model.to_unconstrained(start), np.full(cfg.n_params - cfg.n_model, 0.2)]
-        r, J = (np.asarray(v) for v in jax.jit(lambda x: oe._linearization(x, data, cfg)[:2])(z))
-        t, Phi = (np.asarray(v) for v in oe._system(jnp.asarray(z), data, cfg)[:2])
+        once = functools.partial(jax.jit, compiler_options=oe._RUN_ONCE)  # each runs a few times: compile it fast
+        linearized = once(lambda x: oe._linearization(x, data, cfg))(z)
+        r, J = (np.asarray(v) for v in linearized[:2])
+        # the solver sizes its records without tracing the linearisation
+        assert [v.shape for v in oe._linearization_shapes(jnp.asarray(z), data, cfg)] == [v.shape for v in linearized]
+        system = once(lambda x: oe._system(x, data, cfg)[:2])
+        t, Phi = (np.asarray(v) for v in system(z))
         beta = np.asarray(oe._least_squares(jnp.asarray(Phi), cfg.ridge)(jnp.asarray(t)))  # the solver's split
-        held = jax.jit(lambda x: (lambda tp: tp[0] - tp[1] @ beta)(oe._system(x, data, cfg)[:2]))
-        cost = jax.jit(lambda x: jnp.sum(oe._residual(x, data, cfg) ** 2))
+        held = lambda x: (lambda tp: np.asarray(tp[0]) - np.asarray(tp[1]) @ beta)(system(x))
+        cost = once(lambda x: jnp.sum(oe._residual(x, data, cfg) ** 2))
         h = 1e-6
         steps = h * np.eye(z.size)
         fd_cost = np.array([(cost(z + e) - cost(z - e)) / (2 * h) for e in steps])
