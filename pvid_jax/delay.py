@@ -53,12 +53,16 @@ a clipped gather, so tau may be traced under jit and vmap.
 equal to the first or last sample (``u_j = u_0`` for j < 0); the hold is applied to the
 extended sequence.
 
-All functions are pure JAX, for one run; batch them with ``jax.vmap``. They need float64
+All functions are pure JAX, for one run; batch them with ``jax.vmap``. The public ones are
+jitted (their static arguments: ``dt``, ``method``, ``forward_only``, ``propagation``,
+``n_samples``), so that a call outside a traced function compiles one program per shape, not
+one per operation (the delay tests: 158 -> 74 s), and inside one it is inlined. They need float64
 (run them under ``jax.enable_x64(True)`` or ``pvid_jax._numerics.float64()``).
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import NamedTuple
 
@@ -221,6 +225,12 @@ def discretize(A, B, C, D, tau, *, dt: float, method: str = "cubic", forward_onl
         raise TypeError(f"dt must be a static Python float (s); got {type(dt).__name__}") from error
     if not dt > 0:
         raise ValueError(f"dt must be > 0 s; got {dt}")
+    return _discretize(A, B, C, D, tau, dt=dt, method=method, forward_only=forward_only)
+
+
+@functools.partial(jax.jit, static_argnames=("dt", "method", "forward_only"))
+def _discretize(A, B, C, D, tau, *, dt: float, method: str, forward_only: bool) -> DelayedDiscrete:
+    """:func:`discretize` after its static arguments are checked."""
     A, B, C, D = _check_model(A, B, C, D)
     tau = jnp.asarray(tau, dtype=A.dtype)
     if tau.shape != ():
@@ -318,6 +328,7 @@ def _propagate(Phi, drive, x0, propagation):
     raise ValueError(f"Unknown propagation {propagation!r}; it must be one of ['scan', 'associative', 'blocked', 'fft']")
 
 
+@functools.partial(jax.jit, static_argnames=("propagation",))
 def forced_response(disc: DelayedDiscrete, u, *, propagation: str = "scan", free=None):
     """Output due to the input alone (x_0 = 0), ``[samples]``.
 
@@ -375,7 +386,11 @@ def free_response(disc: DelayedDiscrete, n_samples: int):
     sequential loop, and under forward mode about half the cost of doubling over all N rows
     (which concatenates ~log2(N) ever larger pieces).
     """
-    n_samples = int(n_samples)
+    return _free_response(disc, int(n_samples))
+
+
+@functools.partial(jax.jit, static_argnames=("n_samples",))
+def _free_response(disc: DelayedDiscrete, n_samples: int):
     head = _head(disc, n_samples)
     length = head.shape[0]
     blocks = -(-n_samples // length)
@@ -384,6 +399,7 @@ def free_response(disc: DelayedDiscrete, n_samples: int):
     return jnp.einsum("jn,bnm->bjm", head, starts).reshape(blocks * length, -1)[:n_samples]
 
 
+@functools.partial(jax.jit, static_argnames=("propagation",))
 def simulate(disc: DelayedDiscrete, u, x0, *, propagation: str = "scan"):
     """Sampled output y_k, k = 0..N-1, of the delayed model from state x0 at t = 0.
 
