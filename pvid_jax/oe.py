@@ -681,16 +681,26 @@ def _residual_with_kaufman_jacobian(cfg: _Config):
     return residual
 
 
-def _solve_one(z0, fallback, data, cfg, solver, max_steps, rtol, atol):
-    """An optimistix solver on one run and start (from the fallback if z0 cannot be simulated)."""
+def _solve_one(z0, fallback, data, cfg, solver, max_steps, cost_tol, rtol, atol):
+    """An optimistix solver on one run and start (from the fallback if z0 cannot be simulated).
+
+    A solve that reaches ``max_steps`` where a Gauss-Newton step would lower the cost by less
+    than ``cost_tol`` residual variances (the pool's test) counts as converged: optimistix
+    checks its tolerances only after an accepted step, and at the rounding floor of a
+    noise-free fit every trust-region step can be rejected (dogleg on the seed loop: 200 of 200)."""
     fn = _residual_with_kaufman_jacobian(cfg)
     z0 = jnp.where(jnp.isfinite(_cost_of(fn(z0, data))), z0, fallback)
     sol = optx.least_squares(fn, _make_solver(solver, rtol, atol), z0, args=data, max_steps=max_steps,
                              throw=False, options={"jac": "fwd"})
     z = sol.value
-    residual = fn(z, data)
+    residual, J = _linearization(z, data, cfg)[:2]
     cost = jnp.sum(residual**2)
-    return z, cost, _result_code(sol.result), sol.stats["num_steps"]
+    gauss_newton = J @ jnp.linalg.lstsq(J, residual)[0]
+    stationary = jnp.sum(gauss_newton**2) < cost_tol * cost / (cfg.channels * jnp.sum(data["weight"]))
+    code = _result_code(sol.result)
+    code = jnp.where((sol.result == optx.RESULTS.nonlinear_max_steps_reached) & stationary,
+                     _SOLVER_RESULTS.index("successful"), code)
+    return z, cost, code, sol.stats["num_steps"]
 
 
 _RUN_ONCE = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
@@ -742,7 +752,8 @@ def _solve_lanes(starts, data, *, cfg, solver, max_steps, cost_tol, rtol, atol):
     z0, fallback = starts[:, :, 0], starts[:, :, 1]
     if solver == "lm":
         return _lm_pool(z0, fallback, data, cfg=cfg, max_steps=max_steps, cost_tol=cost_tol, rtol=rtol, atol=atol)
-    one = functools.partial(_solve_one, cfg=cfg, solver=solver, max_steps=max_steps, rtol=rtol, atol=atol)
+    one = functools.partial(_solve_one, cfg=cfg, solver=solver, max_steps=max_steps, cost_tol=cost_tol, rtol=rtol,
+                            atol=atol)
     no_start, no_records = _nothing_kept(z0.shape[0], _linearization_shapes(
         z0[0, 0], jax.tree.map(lambda v: v[0], data), cfg))
     return _map_lanes(one, z0, fallback, data) + (no_start,) + no_records
@@ -1597,6 +1608,10 @@ def fit_oe(
             times the residual variance (cost / number of residuals), or 10 steps by less than
             1000 times that (a stalled crawl along a flat valley); near a minimum the parameters
             are then within about sqrt(cost_tol) standard errors of it, for any record length.
+            The other solvers stop by their own tolerances; one that reaches ``max_steps``
+            where a Gauss-Newton step would lower the cost by less than ``cost_tol`` residual
+            variances counts as converged (optimistix tests only after accepted steps; on the
+            noise-free seed loop ``"dogleg"`` had every step rejected at the rounding floor).
         rtol, atol: solver tolerances on the unconstrained parameters and the residuals
             (``"lm"``: a rejected step shorter than ``rtol`` relative, a cost below ``atol``).
         loop_pade_order: Padé order of the delay in the closed-loop simulation.

@@ -73,6 +73,15 @@ def test_seed_loop_noise_free_optimistix_solvers(solver):
     assert fit.crossover()["wc"][0] == pytest.approx(runs.truth[0]["wc"], rel=3e-3)
 
 
+def test_optimistix_solver_cut_off_short_of_the_minimum_is_flagged():
+    # The stationarity check that counts a dogleg solve stuck at the rounding floor as
+    # converged must not pass a solve still on its way down: 3 steps from the same starts.
+    runs = synthetic.seed_loop()
+    fit = fit_oe(runs, model="crossover-nm", starts=2, solver="dogleg", max_steps=3)
+    assert np.all(fit.start_steps == 3) and not fit.start_converged.any()
+    assert list(fit.result) == ["nonlinear_max_steps_reached"]
+
+
 @pytest.mark.parametrize("closed_loop", [False, True])
 def test_seed_loop_pilot_output_with_a_known_plant(closed_loop):
     # The seed's pilot alone, Yp = K e^{-tau s}/(s²/wn² + 2 zeta s/wn + 1), fitted from the
