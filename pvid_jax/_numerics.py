@@ -13,6 +13,7 @@ import contextlib
 from collections.abc import Iterator
 
 import jax
+import numpy as np
 
 try:  # public since jax 0.7; older releases keep it in jax.experimental
     _enable_x64 = jax.enable_x64
@@ -25,3 +26,19 @@ def float64() -> Iterator[None]:
     """Run the enclosed JAX code in float64, leaving the global setting as it was."""
     with _enable_x64(True):
         yield
+
+
+def padded_size(n: int) -> int:
+    """``n`` rounded up to a power of two up to 32, then to a multiple of 32: the batch sizes
+    pvid_jax's batched programs are compiled for, so that nearby numbers of runs share them."""
+    return 1 << (n - 1).bit_length() if n <= 32 else -(-n // 32) * 32
+
+
+def on_padded_rows(fn, *rows):
+    """``fn(*rows)`` with the arrays ``rows`` (same first axis, n) padded by repeats of their last
+    row to :func:`padded_size` (n), and the padding's outputs dropped (NumPy arrays). For
+    functions whose rows are independent (vmapped)."""
+    n = len(rows[0])
+    size = padded_size(n)
+    padded = [np.asarray(x)[np.minimum(np.arange(size), n - 1)] for x in rows]
+    return jax.tree.map(lambda v: np.asarray(v)[:n], fn(*padded))

@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pvid_jax._numerics import float64
+from pvid_jax._numerics import float64, on_padded_rows
 from pvid_jax.runs import DataError, Runs
 from pvid_jax.sampled import table1, w_prime
 
@@ -282,12 +282,10 @@ def fit_arx(runs: Runs, *, entry: int = 8, bias: bool = True, window: tuple[int,
         inside = (samples[None, :] >= starts[:, None]) & (samples[None, :] < starts[:, None] + length)
         masks = mask[:, None, :] & inside[None, :, :]
     with float64():
-        theta, r2, condition, n_rows = _fit_batch(
-            jnp.asarray(runs.output), jnp.asarray(runs.input), jnp.asarray(masks),
-            n_a=structure.n_a, n_b=structure.n_b, integrator=integrator,
-            b_scale=runs.dt if structure.b_times_dt else 1.0, bias=bias,
-        )
-        theta, r2, condition, n_rows = (np.asarray(x) for x in (theta, r2, condition, n_rows))
+        theta, r2, condition, n_rows = on_padded_rows(
+            lambda y, u, m: _fit_batch(y, u, m, n_a=structure.n_a, n_b=structure.n_b, integrator=integrator,
+                                       b_scale=runs.dt if structure.b_times_dt else 1.0, bias=bias),
+            runs.output, runs.input, masks)
     if window is not None:
         # Every window has the same length: one reaching past a run's real samples is NaN.
         complete = np.array([[mask[i, s:s + length].all() for s in starts] for i in range(runs.n_runs)])

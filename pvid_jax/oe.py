@@ -23,7 +23,7 @@ import optimistix as optx
 
 from pvid_jax import _noise, _uncertainty
 from pvid_jax._linalg import cholesky_solve
-from pvid_jax._numerics import float64
+from pvid_jax._numerics import float64, on_padded_rows, padded_size
 from pvid_jax.analysis import first_crossing
 from pvid_jax.delay import DelayedDiscrete, discretize, forced_response, free_response, pade_coefficients, simulate
 from pvid_jax.models import Model, _forward, get_model
@@ -545,10 +545,13 @@ def _lm_pool(z0, fallback, data, *, cfg, max_steps, cost_tol, rtol, atol):
     cost, then the lowest start index (:func:`_best_starts`' rule, less its Padé check).
 
     z0, fallback ``[runs, starts, P]``, data leaves ``[runs, ...]`` -> z, cost, code, steps per
-    run and start; the best start per run (-1: none finite) and its linearisation.
+    run and start; the best start per run (-1: none finite) and its linearisation. The lanes of
+    runs not ``data["live"]`` (padding, after the live ones) are never started: they cost no
+    iterations and keep no results.
     """
     runs, starts, P = z0.shape
     lanes = runs * starts
+    live_lanes = jnp.sum(data["live"]) * starts
     slots = min(lane_chunk(data["weight"].shape[-1]), lanes)
     lane_z0 = jnp.reshape(z0, (lanes, P))
     lane_fallback = jnp.reshape(fallback, (lanes, P))
@@ -618,6 +621,7 @@ def _lm_pool(z0, fallback, data, *, cfg, max_steps, cost_tol, rtol, atol):
         out = tuple(o.at[at].set(v, mode="drop") for o, v in zip(out, (z, cost, _lm_code(done), steps)))
         best = keep_best(best, stops, lane, z, cost, here)
         refill = jnp.where(stops, waiting + jnp.cumsum(stops) - 1, slot_lane)
+        refill = jnp.where(refill < live_lanes, refill, lanes)  # no lane left: the slot idles
         fresh = stops | retry
         z = jnp.where(stops[:, None], lane_z0[jnp.minimum(refill, lanes - 1)], z)
         z = jnp.where(retry[:, None], lane_fallback[lane], z)
@@ -638,7 +642,9 @@ def _lm_pool(z0, fallback, data, *, cfg, max_steps, cost_tol, rtol, atol):
     here = tuple(jnp.zeros((slots,) + v.shape, v.dtype) for v in shapes)
     no_start, no_records = _nothing_kept(runs, shapes)
     best = ((jnp.ones(runs, bool), jnp.full(runs, jnp.inf, dtype), no_start), no_records)
-    init = (jnp.arange(slots), lane_z0[:slots], normal, jnp.full(slots, LM_START_DAMPING, dtype),
+    first = jnp.arange(slots)
+    init = (jnp.where(first < live_lanes, first, lanes), lane_z0[:slots], normal,
+            jnp.full(slots, LM_START_DAMPING, dtype),
             jnp.ones(slots, bool), jnp.zeros(slots, jnp.int32), jnp.full(slots, jnp.inf, dtype),
             jnp.zeros(slots, bool), jnp.asarray(slots), jnp.zeros((slots, P), dtype), jnp.zeros(slots, bool),
             here, out, best)
@@ -789,23 +795,53 @@ def _device_list(devices):
     return listed
 
 
+def _call_runs(runs_per_call: int, total: int, solver: str, shards: int = 1) -> int:
+    """Runs in each solver call: ``runs_per_call`` (at most ``total``); for the pool, the runs
+    per shard rounded up by :func:`~pvid_jax._numerics.padded_size`, so that batches of nearby
+    sizes share one compiled program (about 10 s each). The padding runs are never
+    started (:func:`_lm_pool`); the other solvers would solve them, so they are not padded."""
+    runs = min(runs_per_call, total)
+    if solver != "lm":
+        return runs
+    return shards * padded_size(-(-runs // shards))
+
+
+def _call_rows(count: int, call_runs: int, shards: int):
+    """Which of a group's ``count`` runs fills each of a call's ``call_runs`` rows, and which rows
+    are live: each shard's rows hold its share of the runs (equal to one run), in order, then
+    padding (repeats)."""
+    shard, position = np.divmod(np.arange(call_runs), call_runs // shards)
+    base, extra = divmod(count, shards)
+    share = base + (shard < extra)
+    run = shard * base + np.minimum(shard, extra) + position
+    live = position < share
+    return np.minimum(run, count - 1), live
+
+
 def _solve_in_calls(devices, starts, data, runs_per_call, progress, threads, **settings):
-    """:func:`_solve_on` over consecutive groups of ``runs_per_call`` runs (the last one padded
-    by repeating its last run, so every call has the same shapes and one compilation), up to
-    ``threads`` groups at a time, each from its own thread, calling ``progress(done, total)``
-    after each group, in order."""
+    """:func:`_solve_on` over consecutive groups of ``runs_per_call`` runs, up to ``threads``
+    groups at a time, each from its own thread, calling ``progress(done, total)`` after each
+    group, in order. Every call has :func:`_call_runs` runs, the group's padded by repeats of its
+    last run (marked not ``live``), so that every call has the same shapes."""
     total = starts.shape[0]
-    if runs_per_call >= total:
-        out = _solve_on(devices, starts, data, **settings)
+    runs_per_call = min(runs_per_call, total)
+    shards = 1 if devices is None else len(devices)
+    call_runs = _call_runs(runs_per_call, total, settings["solver"], shards)
+
+    def solve(first):
+        count = min(runs_per_call, total - first)
+        rows, live = _call_rows(count, call_runs, shards)
+        group = lambda x: x[first + rows]
+        with float64():
+            out = _solve_on(devices, group(starts), dict({k: group(v) for k, v in data.items()}, live=live),
+                            **settings)
+        return tuple(v[live] for v in out)
+
+    if runs_per_call == total:
+        out = solve(0)
         if progress is not None:
             progress(total, total)
         return out
-
-    def solve(first):
-        group = lambda x: _padded_rows(x, first, runs_per_call)
-        with float64():
-            out = _solve_on(devices, group(starts), {k: group(v) for k, v in data.items()}, **settings)
-        return tuple(v[: min(runs_per_call, total - first)] for v in out)
 
     firsts = range(0, total, runs_per_call)
     pool = concurrent.futures.ThreadPoolExecutor(max_workers=threads, thread_name_prefix="pvid_jax-solve")
@@ -873,7 +909,8 @@ def _solve_on(devices, starts, data, **settings):
 def _solver_signature(devices, starts_shape, data, runs_per_call, **settings):
     """``(jitted, abstract arguments, keywords)`` of the solver calls :func:`_solve_in_calls`
     makes for starts of ``starts_shape`` and ``data`` (arrays or their shapes)."""
-    runs = min(runs_per_call, starts_shape[0])
+    runs = _call_runs(runs_per_call, starts_shape[0], settings["solver"], 1 if devices is None else len(devices))
+    data = dict(data, live=jax.ShapeDtypeStruct((runs,), np.bool_))
     if devices is None:
         spec = lambda shape, dtype: jax.ShapeDtypeStruct((runs,) + tuple(shape[1:]), dtype)
         jitted = _solve_batch
@@ -958,7 +995,7 @@ def _delay_represented(cfg: _Config, z):
     flat = np.reshape(z, (-1, z.shape[-1]))[:, : cfg.n_model]
     flat = np.where(np.all(np.isfinite(flat), axis=1, keepdims=True), flat, 0.0)
     with float64():
-        physical = jax.tree.map(np.asarray, _physical_batch(jnp.asarray(flat), model=cfg.model, noise=("none", 0, 0))[0])
+        physical = on_padded_rows(lambda x: _physical_batch(x, model=cfg.model, noise=("none", 0, 0))[0], flat)
     wc = _crossover_values(cfg.model, physical, cfg.plant)["wc"]
     with np.errstate(invalid="ignore"):
         error = _pade_phase_error_deg(order, np.where(np.isfinite(wc), wc, 0.0) * physical["tau"])
@@ -1147,8 +1184,8 @@ def _initial_estimates(runs: Runs, cfg: _Config, *, init, starts, delay_range, i
     if init == "arx":
         target_phase = np.unwrap(np.angle(response), axis=-1)
         with float64():
-            default_phase = np.asarray(_start_phase(jnp.asarray(starts_z[:, 0, : model.n_params]), jnp.asarray(grid),
-                                                    model=model))
+            default_phase = on_padded_rows(lambda z: _start_phase(z, jnp.asarray(grid), model=model),
+                                           starts_z[:, 0, : model.n_params])
         # put the ARX phase on the branch of the start model at the lowest frequencies
         turns = np.round((default_phase[:, :3].mean(1) + delays[0] * grid[:3].mean() - target_phase[:, :3].mean(1))
                          / (2 * np.pi))
@@ -1157,10 +1194,10 @@ def _initial_estimates(runs: Runs, cfg: _Config, *, init, starts, delay_range, i
         good = np.all(np.isfinite(log_target), axis=(1, 2))
         tau_index = model.param_names.index("tau") if model.delay else None
         with float64():
-            fitted = np.asarray(_freq_fit_batch(
-                jnp.asarray(starts_z[:, :, : model.n_params]), jnp.asarray(grid),
-                jnp.asarray(np.where(np.isfinite(log_target), log_target, 0.0)), jnp.asarray(weights),
-                model=model, tau_index=tau_index, max_steps=60))
+            fitted = on_padded_rows(
+                lambda z, target, weight: _freq_fit_batch(z, jnp.asarray(grid), target, weight, model=model,
+                                                          tau_index=tau_index, max_steps=60),
+                starts_z[:, :, : model.n_params], np.where(np.isfinite(log_target), log_target, 0.0), weights)
         use = good[:, None, None] & np.all(np.isfinite(fitted), axis=-1, keepdims=True)
         starts_z[:, :, : model.n_params] = np.where(use, fitted, starts_z[:, :, : model.n_params])
         starts_z[:, :, cfg.n_model:] = _arx_noise_start(arx, cfg.noise)[:, None, :]
@@ -1639,7 +1676,11 @@ def fit_oe(
     Numerics: every JAX computation runs in float64 inside a local context
     (:func:`pvid_jax._numerics.float64`); the global JAX configuration is never changed.
     Compiled once per (model, delay, noise model, loop, plant, solver settings) and data
-    shape: fitting new data of the same shape does not recompile.
+    shape: fitting new data of the same shape does not recompile. Nearby numbers of runs share
+    the programs too: their batches are padded to a power of two up to 32 runs (per solver call
+    and shard), then to a multiple of 32 (the solver never starts the padding runs). Measured
+    on the default campaign, after a 43-run fit: 42 runs 5.5 s with no compilation, against
+    15.9 s unpadded (a repeat: 4.3-5.6 s).
     """
     cfg_model = get_model(model).sampled_at(runs.dt)
     device_list = _device_list(devices)
@@ -1688,14 +1729,15 @@ def fit_oe(
         runs_per_call = -(-runs.n_runs // groups)
     settings = dict(cfg=cfg, solver=solver, max_steps=int(max_steps), cost_tol=float(cost_tol), rtol=float(rtol),
                     atol=float(atol))
-    z_spec = jax.ShapeDtypeStruct((runs.n_runs, cfg.n_params), np.float64)
+    z_spec = jax.ShapeDtypeStruct((padded_size(runs.n_runs), cfg.n_params), np.float64)
     # Compiled while the start fit runs. Clean campaign, first call minus a repeat, alternating
     # processes: 9.5-11.6 s -> 7.1-7.5 s.
     jobs = [_solver_signature(device_list, (runs.n_runs, int(starts), 2, cfg.n_params), data, runs_per_call,
                               **settings),
             (_physical_batch, (z_spec,), dict(model=cfg.model, noise=cfg.noise))]
     if solver != "lm":  # no best start kept by the solver: the diagnosis will be needed
-        jobs.append((_diagnose_batch, (z_spec, data), dict(cfg=cfg)))
+        jobs.append((_diagnose_batch, (jax.ShapeDtypeStruct((runs.n_runs, cfg.n_params), np.float64), data),
+                     dict(cfg=cfg)))
     with _compiling_ahead(jobs) as ready:
         z0, fallback, delays = _initial_estimates(runs, cfg, init=init, starts=int(starts), delay_range=delay_range,
                                                   init_entry=init_entry)
@@ -1755,8 +1797,7 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
     n_runs = runs.n_runs
     P = model.n_params
     with float64():
-        physical, transform, C_D = jax.tree.map(np.asarray, _physical_batch(jnp.asarray(z_best), model=model,
-                                                                            noise=cfg.noise))
+        physical, transform, C_D = on_padded_rows(lambda z: _physical_batch(z, model=model, noise=cfg.noise), z_best)
     weight = data["weight"]
     channels = cfg.channels
     n_samples = runs.n_samples

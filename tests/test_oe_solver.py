@@ -243,6 +243,33 @@ def test_new_data_of_the_same_shape_does_not_recompile():
     np.testing.assert_allclose(fit.params["wc"], 2.5, rtol=1e-3)
 
 
+def test_batches_of_nearby_sizes_share_one_solver_program():
+    # 3 runs are solved as a call of 4, the padding run never started: the 4-run fit's program,
+    # and each run's steps and end its own.
+    runs = crossover_runs(2.0, 0.2083, seeds=[1, 2, 3, 4])
+    four = fit_oe(runs, model="crossover", starts=2, threads=1)
+    compiled = _solve_batch._cache_size()
+    three = fit_oe(runs.select([0, 1, 2]), model="crossover", starts=2, threads=1)
+    assert _solve_batch._cache_size() == compiled
+    np.testing.assert_array_equal(three.start_steps, four.start_steps[:3])
+    np.testing.assert_allclose(three.start_costs, four.start_costs[:3], rtol=1e-9)
+    np.testing.assert_allclose(three.tau, four.tau[:3], rtol=1e-9)
+
+
+@pytest.mark.parametrize("count, shards", [(1, 1), (3, 1), (43, 1), (43, 2), (5, 4), (70, 2)])
+def test_solver_calls_are_padded_per_shard_and_keep_every_run_once(count, shards):
+    # Invariants: every run fills exactly one live row, in order; each shard holds an equal
+    # share (to one run), live rows before its padding.
+    call_runs = oe._call_runs(count, count, "lm", shards)
+    rows, live = oe._call_rows(count, call_runs, shards)
+    assert call_runs % shards == 0 and call_runs >= count
+    np.testing.assert_array_equal(rows[live], np.arange(count))
+    per_shard = live.reshape(shards, -1)
+    assert per_shard.sum(axis=1).max() - per_shard.sum(axis=1).min() <= 1
+    assert all(np.all(np.diff(shard.astype(int)) <= 0) for shard in per_shard)  # live ones first
+    assert oe._call_runs(count, count, "dogleg", shards) == count  # the other solvers: not padded
+
+
 def test_a_start_that_cannot_be_simulated_is_replaced_by_the_default_start(monkeypatch):
     # If the frequency-domain start fit leaves a start the data cannot simulate (here run 0's
     # only start, gain e^800 = inf), the solver restarts that lane from the model's default
