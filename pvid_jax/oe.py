@@ -701,12 +701,18 @@ def _solve_one(z0, fallback, data, cfg, solver, max_steps, cost_tol, rtol, atol)
     z = sol.value
     residual, J = _linearization(z, data, cfg)[:2]
     cost = jnp.sum(residual**2)
-    gauss_newton = J @ jnp.linalg.lstsq(J, residual)[0]
-    stationary = jnp.sum(gauss_newton**2) < cost_tol * cost / (cfg.channels * jnp.sum(data["weight"]))
+    stationary = _gauss_newton_stationary(residual, J, cost_tol / (cfg.channels * jnp.sum(data["weight"])))
     code = _result_code(sol.result)
     code = jnp.where((sol.result == optx.RESULTS.nonlinear_max_steps_reached) & stationary,
                      _SOLVER_RESULTS.index("successful"), code)
     return z, cost, code, sol.stats["num_steps"]
+
+
+def _gauss_newton_stationary(residual, J, ftol):
+    """Whether a Gauss-Newton step from here would lower the cost |r|² by less than ``ftol``
+    times it: |J J⁺ r|² < ftol |r|² (J⁺ by least squares, for a rank-deficient J too)."""
+    decrease = jnp.sum((J @ jnp.linalg.lstsq(J, residual)[0]) ** 2)
+    return decrease < ftol * jnp.sum(residual**2)
 
 
 _RUN_ONCE = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}

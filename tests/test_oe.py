@@ -73,13 +73,27 @@ def test_seed_loop_noise_free_optimistix_solvers(solver):
     assert fit.crossover()["wc"][0] == pytest.approx(runs.truth[0]["wc"], rel=3e-3)
 
 
-def test_optimistix_solver_cut_off_short_of_the_minimum_is_flagged():
-    # The stationarity check that counts a dogleg solve stuck at the rounding floor as
-    # converged must not pass a solve still on its way down: 3 steps from the same starts.
-    runs = synthetic.seed_loop()
-    fit = fit_oe(runs, model="crossover-nm", starts=2, solver="dogleg", max_steps=3)
-    assert np.all(fit.start_steps == 3) and not fit.start_converged.any()
-    assert list(fit.result) == ["nonlinear_max_steps_reached"]
+def test_gauss_newton_stationarity_tells_a_minimum_from_a_slope():
+    # What counts an optimistix solve cut off at max_steps as converged. Reference: NumPy's
+    # least squares; at its solution the residual is orthogonal to J (no step lowers the cost),
+    # off it by d the best step lowers the cost by |J d|².
+    import jax
+    import jax.numpy as jnp
+
+    from pvid_jax import oe
+
+    rng = np.random.default_rng(0)
+    J = rng.standard_normal((200, 4))
+    J[:, 3] = J[:, 2]  # rank-deficient, as the white noise model's start makes it
+    y = rng.standard_normal(200)
+    x = np.linalg.lstsq(J, y, rcond=None)[0]
+    d = np.r_[1e-2, 0.0, 0.0, 0.0]
+    with jax.enable_x64(True):
+        at_minimum = oe._gauss_newton_stationary(jnp.asarray(y - J @ x), jnp.asarray(J), 1e-6)
+        ratio = np.sum((J @ d) ** 2) / np.sum((y - J @ (x + d)) ** 2)
+        on_slope = [bool(oe._gauss_newton_stationary(jnp.asarray(y - J @ (x + d)), jnp.asarray(J), f))
+                    for f in (0.5 * ratio, 2.0 * ratio)]
+    assert bool(at_minimum) and on_slope == [False, True]
 
 
 @pytest.mark.parametrize("closed_loop", [False, True])
