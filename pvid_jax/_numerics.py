@@ -29,9 +29,11 @@ def float64() -> Iterator[None]:
 
 
 def padded_size(n: int) -> int:
-    """``n`` rounded up to a power of two up to 32, then to a multiple of 32: the batch sizes
-    pvid_jax's batched programs are compiled for, so that nearby numbers of runs share them."""
-    return 1 << (n - 1).bit_length() if n <= 32 else -(-n // 32) * 32
+    """``n`` rounded up to a power of two up to 16, then to a multiple of 16: the batch sizes
+    pvid_jax's batched programs are compiled for, so that nearby numbers of runs share them.
+    (Coarser steps cost the start fit more: it computes its padding rows; 43 -> 64 rows took
+    0.90 s against 0.70 s unpadded.)"""
+    return 1 << (n - 1).bit_length() if n <= 16 else -(-n // 16) * 16
 
 
 def on_padded_rows(fn, *rows):

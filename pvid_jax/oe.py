@@ -1683,8 +1683,8 @@ def fit_oe(
     (:func:`pvid_jax._numerics.float64`); the global JAX configuration is never changed.
     Compiled once per (model, delay, noise model, loop, plant, solver settings) and data
     shape: fitting new data of the same shape does not recompile. Nearby numbers of runs share
-    the programs too: their batches are padded to a power of two up to 32 runs (per solver call
-    and shard), then to a multiple of 32 (the solver never starts the padding runs). Measured
+    the programs too: their batches are padded to a power of two up to 16 runs (per solver call
+    and shard), then to a multiple of 16 (the solver never starts the padding runs). Measured
     on the default campaign, after a 43-run fit: 42 runs 5.5 s with no compilation, against
     15.9 s unpadded (a repeat: 4.3-5.6 s).
     """
