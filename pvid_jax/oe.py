@@ -1685,8 +1685,8 @@ def fit_oe(
     shape: fitting new data of the same shape does not recompile. Nearby numbers of runs share
     the programs too: their batches are padded to a power of two up to 16 runs (per solver call
     and shard), then to a multiple of 16 (the solver never starts the padding runs). Measured
-    on the default campaign, after a 43-run fit: 42 runs 5.5 s with no compilation, against
-    15.9 s unpadded (a repeat: 4.3-5.6 s).
+    on the default campaign, after a 43-run fit: 42 runs 4.8 s with no compilation (a repeat:
+    4.7 s), against 15.9 s unpadded.
     """
     cfg_model = get_model(model).sampled_at(runs.dt)
     device_list = _device_list(devices)
