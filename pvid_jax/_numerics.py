@@ -36,11 +36,17 @@ def padded_size(n: int) -> int:
     return 1 << (n - 1).bit_length() if n <= 16 else -(-n // 16) * 16
 
 
+def padded_rows(x, count: int):
+    """The first ``count`` rows of x (a NumPy array), those past its end repeats of its last row:
+    padding that keeps a call's shapes (the copies' results are dropped)."""
+    x = np.asarray(x)
+    return x[np.minimum(np.arange(count), len(x) - 1)]
+
+
 def on_padded_rows(fn, *rows):
     """``fn(*rows)`` with the arrays ``rows`` (same first axis, n) padded by repeats of their last
     row to :func:`padded_size` (n), and the padding's outputs dropped (NumPy arrays). For
     functions whose rows are independent (vmapped)."""
     n = len(rows[0])
-    size = padded_size(n)
-    padded = [np.asarray(x)[np.minimum(np.arange(size), n - 1)] for x in rows]
+    padded = [padded_rows(x, padded_size(n)) for x in rows]
     return jax.tree.map(lambda v: np.asarray(v)[:n], fn(*padded))

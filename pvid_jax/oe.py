@@ -23,7 +23,7 @@ import optimistix as optx
 
 from pvid_jax import _noise, _uncertainty
 from pvid_jax._linalg import cholesky_solve
-from pvid_jax._numerics import float64, on_padded_rows, padded_size
+from pvid_jax._numerics import float64, on_padded_rows, padded_rows, padded_size
 from pvid_jax.analysis import first_crossing
 from pvid_jax.delay import DelayedDiscrete, discretize, forced_response, free_response, pade_coefficients, simulate
 from pvid_jax.models import Model, _forward, get_model
@@ -512,6 +512,12 @@ of 258 runs crawled along the precision model's lag-to-integrator and lead valle
 200-step limit."""
 
 
+def _relative_cost_tol(cost_tol, cfg: _Config, weight):
+    """``cost_tol`` residual variances as a fraction of the cost: cost_tol / (number of
+    residuals), per run (``weight`` ``[..., samples]``)."""
+    return cost_tol / (cfg.channels * jnp.sum(weight, axis=-1))
+
+
 def _lm_pool(z0, fallback, data, *, cfg, max_steps, cost_tol, rtol, atol):
     """:func:`_lm_step` on every run and start, :func:`lane_chunk` lanes stepping together.
 
@@ -555,7 +561,7 @@ def _lm_pool(z0, fallback, data, *, cfg, max_steps, cost_tol, rtol, atol):
     slots = min(lane_chunk(data["weight"].shape[-1]), lanes)
     lane_z0 = jnp.reshape(z0, (lanes, P))
     lane_fallback = jnp.reshape(fallback, (lanes, P))
-    lane_ftol = jnp.repeat(cost_tol / (cfg.channels * jnp.sum(data["weight"], axis=-1)), starts)
+    lane_ftol = jnp.repeat(_relative_cost_tol(cost_tol, cfg, data["weight"]), starts)
     geodesic = cfg.noise[0] == "none"
     run_data_of = lambda lane: jax.tree.map(lambda v: v[lane // starts], data)
 
@@ -701,7 +707,7 @@ def _solve_one(z0, fallback, data, cfg, solver, max_steps, cost_tol, rtol, atol)
     z = sol.value
     residual, J = _linearization(z, data, cfg)[:2]
     cost = jnp.sum(residual**2)
-    stationary = _gauss_newton_stationary(residual, J, cost_tol / (cfg.channels * jnp.sum(data["weight"])))
+    stationary = _gauss_newton_stationary(residual, J, _relative_cost_tol(cost_tol, cfg, data["weight"]))
     code = _result_code(sol.result)
     code = jnp.where((sol.result == optx.RESULTS.nonlinear_max_steps_reached) & stationary,
                      _SOLVER_RESULTS.index("successful"), code)
@@ -865,12 +871,6 @@ def _solve_in_calls(devices, starts, data, runs_per_call, progress, threads, **s
     return tuple(np.concatenate(column) for column in zip(*parts))
 
 
-def _padded_rows(x, first: int, count: int):
-    """Rows ``first`` .. ``first + count - 1`` of x, those past its end repeats of its last row:
-    padding that keeps a call's shapes (the copies' results are dropped)."""
-    return x[np.minimum(np.arange(first, first + count), len(x) - 1)]
-
-
 def _solver_threads(threads, devices, runs: int) -> int:
     """Groups of runs solved at once, each from its own thread: ``threads``, or by default, on
     a CPU, its cores (one XLA program keeps about one core busy: the clean campaign's lane
@@ -903,7 +903,7 @@ def _solve_on(devices, starts, data, **settings):
     mesh, sharding, pad = _runs_layout(devices, runs)
 
     def global_array(x):
-        x = _padded_rows(np.asarray(x), 0, runs + pad)
+        x = padded_rows(x, runs + pad)
         return jax.make_array_from_callback(x.shape, sharding, lambda index: x[index])
 
     out = _solve_sharded(global_array(starts), {k: global_array(v) for k, v in data.items()}, mesh=mesh, **settings)
