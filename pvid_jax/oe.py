@@ -820,55 +820,59 @@ def _call_runs(runs_per_call: int, total: int, solver: str, shards: int = 1) -> 
 
 def _call_rows(count: int, call_runs: int, shards: int):
     """Which of a group's ``count`` runs fills each of a call's ``call_runs`` rows, and which rows
-    are live: each shard's rows hold its share of the runs (equal to one run), in order, then
-    padding (repeats)."""
+    are live: shard s holds runs s, s + shards, ... (an equal share to one run, interleaved as
+    the groups are), then padding (repeats of the last run)."""
     shard, position = np.divmod(np.arange(call_runs), call_runs // shards)
-    base, extra = divmod(count, shards)
-    share = base + (shard < extra)
-    run = shard * base + np.minimum(shard, extra) + position
-    live = position < share
+    run = shard + shards * position
+    live = run < count
     return np.minimum(run, count - 1), live
 
 
 def _solve_in_calls(devices, starts, data, runs_per_call, progress, threads, **settings):
-    """:func:`_solve_on` over consecutive groups of ``runs_per_call`` runs, up to ``threads``
-    groups at a time, each from its own thread, calling ``progress(done, total)`` after each
-    group, in order. Every call has :func:`_call_runs` runs, the group's padded by repeats of its
-    last run (marked not ``live``), so that every call has the same shapes."""
+    """:func:`_solve_on` over groups of at most ``runs_per_call`` runs, up to ``threads`` groups
+    at a time, each from its own thread, calling ``progress(done, total)`` after each group, in
+    order. The groups are interleaved (group g: runs g, g + G, ...), so that a campaign's blocks
+    of runs of one kind (one condition's slower runs) share out between the threads; which
+    group a run is in does not change its lanes. Every call has :func:`_call_runs` runs, the
+    group's padded by repeats of its last run (marked not ``live``), so that every call has the
+    same shapes."""
     total = starts.shape[0]
     runs_per_call = min(runs_per_call, total)
     shards = 1 if devices is None else len(devices)
     call_runs = _call_runs(runs_per_call, total, settings["solver"], shards)
+    n_groups = -(-total // runs_per_call)
+    members = [np.arange(g, total, n_groups) for g in range(n_groups)]
 
-    def solve(first):
-        count = min(runs_per_call, total - first)
-        rows, live = _call_rows(count, call_runs, shards)
-        group = lambda x: x[first + rows]
+    def solve(runs):
+        rows, live = _call_rows(len(runs), call_runs, shards)
+        group = lambda x: x[runs[rows]]
         with float64():
             out = _solve_on(devices, group(starts), dict({k: group(v) for k, v in data.items()}, live=live),
                             **settings)
-        return tuple(v[live] for v in out)
+        order = np.argsort(rows[live])
+        return tuple(v[live][order] for v in out)
 
-    if runs_per_call == total:
-        out = solve(0)
+    if n_groups == 1:
+        out = solve(members[0])
         if progress is not None:
             progress(total, total)
         return out
 
-    firsts = range(0, total, runs_per_call)
     pool = concurrent.futures.ThreadPoolExecutor(max_workers=threads, thread_name_prefix="pvid_jax-solve")
     try:
-        groups = [pool.submit(solve, first) for first in firsts]
-        parts = []
-        for first, group in zip(firsts, groups):
+        groups = [pool.submit(solve, runs) for runs in members]
+        parts, done = [], 0
+        for runs, group in zip(members, groups):
             parts.append(group.result())
+            done += len(runs)
             if progress is not None:
-                progress(min(first + runs_per_call, total), total)
+                progress(done, total)
     except BaseException:  # a failing group, progress callback or Ctrl-C: drop the waiting groups
         pool.shutdown(wait=False, cancel_futures=True)
         raise
     pool.shutdown()
-    return tuple(np.concatenate(column) for column in zip(*parts))
+    order = np.argsort(np.concatenate(members))
+    return tuple(np.concatenate(column)[order] for column in zip(*parts))
 
 
 def _solver_threads(threads, devices, runs: int) -> int:
@@ -1669,7 +1673,7 @@ def fit_oe(
             1 (and only 1 with ``devices``). Results do not depend on it. The threads run on
             JAX's default device: a ``jax.default_device(...)`` block around the call does not
             reach them (pass ``devices`` instead).
-        runs_per_call: fit the runs in consecutive groups of this many (one compilation;
+        runs_per_call: fit the runs in interleaved groups of at most this many (one compilation;
             the same results as one call). None: ``threads`` equal groups (all at once with
             one thread), or a multiple of ``threads`` groups of at most about four lane groups
             each when ``progress`` is given.

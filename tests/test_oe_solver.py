@@ -258,12 +258,14 @@ def test_batches_of_nearby_sizes_share_one_solver_program():
 
 @pytest.mark.parametrize("count, shards", [(1, 1), (3, 1), (43, 1), (43, 2), (5, 4), (70, 2)])
 def test_solver_calls_are_padded_per_shard_and_keep_every_run_once(count, shards):
-    # Invariants: every run fills exactly one live row, in order; each shard holds an equal
-    # share (to one run), live rows before its padding.
+    # Invariants: every run fills exactly one live row; each shard holds an equal share (to one
+    # run), live rows before its padding, its runs interleaved with the other shards'.
     call_runs = oe._call_runs(count, count, "lm", shards)
     rows, live = oe._call_rows(count, call_runs, shards)
     assert call_runs % shards == 0 and call_runs >= count
-    np.testing.assert_array_equal(rows[live], np.arange(count))
+    np.testing.assert_array_equal(np.sort(rows[live]), np.arange(count))
+    for shard_rows, shard_live in zip(rows.reshape(shards, -1), live.reshape(shards, -1)):
+        assert np.all(np.diff(shard_rows[shard_live]) == shards)
     per_shard = live.reshape(shards, -1)
     assert per_shard.sum(axis=1).max() - per_shard.sum(axis=1).min() <= 1
     assert all(np.all(np.diff(shard.astype(int)) <= 0) for shard in per_shard)  # live ones first
