@@ -264,9 +264,9 @@ def test_solver_calls_are_padded_per_shard_and_keep_every_run_once(count, shards
     rows, live = oe._call_rows(count, call_runs, shards)
     assert call_runs % shards == 0 and call_runs >= count
     np.testing.assert_array_equal(np.sort(rows[live]), np.arange(count))
-    for shard_rows, shard_live in zip(rows.reshape(shards, -1), live.reshape(shards, -1)):
-        assert np.all(np.diff(shard_rows[shard_live]) == shards)
     per_shard = live.reshape(shards, -1)
+    for shard_rows, shard_live in zip(rows.reshape(shards, -1), per_shard):
+        assert np.all(np.diff(shard_rows[shard_live]) == shards)
     assert per_shard.sum(axis=1).max() - per_shard.sum(axis=1).min() <= 1
     assert all(np.all(np.diff(shard.astype(int)) <= 0) for shard in per_shard)  # live ones first
     assert oe._call_runs(count, count, "dogleg", shards) == count  # the other solvers: not padded
