@@ -875,14 +875,22 @@ def _solve_in_calls(devices, starts, data, runs_per_call, progress, threads, **s
     return tuple(np.concatenate(column)[order] for column in zip(*parts))
 
 
-def _solver_threads(threads, devices, runs: int) -> int:
+def _solver_threads(threads, devices, runs: int, solver: str = "lm") -> int:
     """Groups of runs solved at once, each from its own thread: ``threads``, or by default, on
     a CPU, its cores (one XLA program keeps about one core busy: the clean campaign's lane
     pool took 5.0-5.5 s as one call, 3.5-3.6 s as two halves from two threads on 2 cores);
-    one on other devices and with ``devices`` (the devices run their shards concurrently)."""
+    one on other devices and with ``devices`` (the devices run their shards concurrently), and
+    one for the solvers other than the pool: their linear solves are LAPACK calls, and two
+    programs running batched LAPACK calls at once deadlock jaxlib 0.10's CPU thread pool
+    (``solver="dogleg"`` on 5 runs: every thread idle; 28 s with one thread)."""
     if devices is not None:
         if threads not in (None, 1):  # sharded calls (and their collectives) must come in one order
             raise ValueError(f"threads={threads!r} with devices: the devices already solve their shards at once")
+        return 1
+    if solver != "lm":
+        if threads not in (None, 1):
+            raise ValueError(f"threads={threads!r} with solver={solver!r}: only the default solver 'lm' runs "
+                             "from several threads (the others' LAPACK calls deadlock there)")
         return 1
     if threads is None:
         available = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
@@ -1670,7 +1678,8 @@ def fit_oe(
         threads: solve this many groups of runs at once, each from its own thread. None: on a
             CPU (with ``devices=None``), one per core, since one XLA program keeps about one
             core busy (the noise-free 43-run campaign on 2 cores: 1.4-1.7 times faster); else
-            1 (and only 1 with ``devices``). Results do not depend on it. The threads run on
+            1 (and only 1 with ``devices`` or a solver other than ``"lm"``, whose LAPACK calls
+            deadlock when two threads run them). Results do not depend on it. The threads run on
             JAX's default device: a ``jax.default_device(...)`` block around the call does not
             reach them (pass ``devices`` instead).
         runs_per_call: fit the runs in interleaved groups of at most this many (one compilation;
@@ -1731,7 +1740,7 @@ def fit_oe(
             raise DataError(f"run {name!r}: {length} samples leave too few after a burn-in of {burn_in_samples} "
                             f"for {cfg.n_params} parameters")
     data = _prepare_data(runs, cfg, burn_in_samples)
-    threads = _solver_threads(threads, device_list, runs.n_runs)
+    threads = _solver_threads(threads, device_list, runs.n_runs, solver)
     if runs_per_call is None:
         # with progress, groups of about four lane groups
         most = max(1, 4 * lane_chunk(runs.n_samples) // int(starts)) if progress is not None else runs.n_runs

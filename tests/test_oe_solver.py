@@ -188,6 +188,16 @@ def test_bad_group_settings_are_refused(keyword, value):
         fit_oe(crossover_runs(2.0, 0.2, seeds=[1]), model="crossover", **{keyword: value})
 
 
+def test_other_solvers_run_from_one_thread():
+    # Their linear solves are LAPACK calls, and two programs running batched LAPACK calls at
+    # once deadlock jaxlib 0.10's CPU thread pool (dogleg on 5 runs from two threads: every
+    # thread idle, the fit never returned); the pool ("lm") uses none.
+    assert oe._solver_threads(None, None, 5, "dogleg") == 1
+    assert oe._solver_threads(2, None, 5, "lm") == 2
+    with pytest.raises(ValueError, match="threads=2 with solver='dogleg'"):
+        fit_oe(crossover_runs(2.0, 0.2, seeds=[1, 2]), model="crossover", solver="dogleg", threads=2)
+
+
 def test_a_first_fit_compiles_its_programs_once_and_ahead():
     # The solver and the parameter conversion are compiled in a background thread while the
     # start fit runs (oe._compiling_ahead). A call whose signature differs from the one compiled
