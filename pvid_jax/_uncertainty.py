@@ -16,6 +16,8 @@ For a least-squares estimate with residuals r (length M) and Jacobian J = dr/dth
   correction reduces to the Cramér-Rao bound.
 
 - **Ljung-Box** portmanteau test of whiteness (Ljung & Box 1978), for the residual analysis.
+- **Information criteria** (Akaike's AIC, Schwarz's BIC) from the Gaussian log-likelihood of
+  the one-step prediction errors, each channel's variance at its maximum-likelihood value.
 
 All NumPy; one run at a time.
 """
@@ -67,6 +69,17 @@ def cramer_rao(jacobian, residual, *, n_linear: int = 0):
     variance = float(r @ r) / dof
     information = J.T @ J
     return variance * np.linalg.pinv(information, hermitian=True), variance
+
+
+def gaussian_log_likelihood(residual, n_used, scale) -> float:
+    """Log-likelihood of Gaussian prediction errors, each channel's variance profiled out:
+    Σ_c -n_c/2 · (log(2π V_c) + 1), V_c = Σ_t e_ct² / n_c. residual ``[channels, samples]``
+    in units of the measured output divided by ``scale`` ``[channels]`` (zero outside the
+    ``n_used`` fitted samples); the result is in the measured units, so fits of the same
+    samples compare, whatever their model."""
+    r = np.asarray(residual, float)
+    variance = np.sum(r**2, axis=-1) * np.asarray(scale, float) ** 2 / n_used
+    return float(np.sum(-0.5 * n_used * (np.log(2.0 * np.pi * variance) + 1.0)))
 
 
 def default_lags(n_samples: int) -> int:

@@ -1452,6 +1452,14 @@ class OEFit:
         correlation: ``[runs, P, P]`` parameter correlations (from ``covariance``).
         delay_identifiable: ``[runs]`` False where |corr(tau, other)| > 0.95,
             stderr(tau) > 0.5·tau, or tau < dt/10 (driven to its lower bound, zero).
+        log_likelihood: ``[runs]`` Gaussian log-likelihood of the one-step prediction errors
+            over the fitted samples, each measured channel's variance at its maximum-likelihood
+            value, in the measured output's units. n_estimated: parameters estimated per run
+            (the model's, the noise model's, the initial state and the biases).
+        aic, bic: ``[runs]`` -2·log_likelihood + 2·n_estimated (Akaike) and
+            + n_estimated·log(residuals) (Schwarz). Lower is better; they compare fits of the
+            same runs and samples (the same ``burn_in``, hold and measured channels) with
+            different models or noise models, run by run (README, "Choosing a model").
         x0: ``[runs, n]`` initial state; bias: ``[runs, channels]`` output bias.
         noise_C, noise_D: ``[runs, q+1]``, ``[runs, p+1]`` monic noise polynomials (q^-1).
         names, conditions: per run. settings: the options used.
@@ -1479,6 +1487,10 @@ class OEFit:
     covariance_cramer_rao: np.ndarray
     correlation: np.ndarray
     delay_identifiable: np.ndarray
+    log_likelihood: np.ndarray
+    n_estimated: int
+    aic: np.ndarray
+    bic: np.ndarray
     x0: np.ndarray
     bias: np.ndarray
     noise_C: np.ndarray
@@ -1827,6 +1839,8 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
     vaf = np.full(n_runs, np.nan)
     r2 = np.full(n_runs, np.nan)
     whiteness_p = np.full(n_runs, np.nan)
+    log_likelihood = np.full(n_runs, np.nan)
+    n_used = weight.sum(-1)
     for i in range(n_runs):
         J = jac_z[i]
         if not np.all(np.isfinite(J)) or not np.all(np.isfinite(residual[i])):
@@ -1846,6 +1860,8 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
                                               fitted=cfg.noise[1] + cfg.noise[2])
                        for r in np.reshape(residual[i], (channels, -1))]
         whiteness_p[i] = min(1.0, channels * np.min(per_channel))  # NaN if any channel has no test
+        log_likelihood[i] = _uncertainty.gaussian_log_likelihood(
+            np.reshape(residual[i], (channels, -1)), n_used[i], data["scale"][i])
     sd = np.sqrt(np.clip(np.diagonal(cov, axis1=1, axis2=2), 0, None))
     sd_cr = np.sqrt(np.clip(np.diagonal(cov_cr, axis1=1, axis2=2), 0, None))
     corr = np.stack([_uncertainty.correlation(c) for c in cov])
@@ -1859,6 +1875,7 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
     else:
         identifiable = np.zeros(n_runs, bool)
     n_states = beta.shape[1] - channels
+    n_estimated = z_best.shape[1] + n_linear
     return OEFit(
         model=model, plant=cfg.plant, params=physical, tau=tau, converged=converged,
         result=tuple(_RESULT_NAMES[c] for c in code_best), n_steps=np.asarray(steps), cost=cost_best,
@@ -1868,6 +1885,9 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
         stderr={n: sd[:, j] for j, n in enumerate(model.param_names)},
         stderr_cramer_rao={n: sd_cr[:, j] for j, n in enumerate(model.param_names)},
         covariance=cov, covariance_cramer_rao=cov_cr, correlation=corr, delay_identifiable=identifiable,
+        log_likelihood=log_likelihood, n_estimated=int(n_estimated),
+        aic=-2.0 * log_likelihood + 2.0 * n_estimated,
+        bic=-2.0 * log_likelihood + n_estimated * np.log(channels * n_used),
         x0=beta[:, :n_states], bias=beta[:, n_states:],
         noise_C=C_D[0], noise_D=C_D[1], names=runs.names, conditions=runs.conditions, settings=settings,
     )

@@ -291,3 +291,47 @@ def test_ljung_box_has_its_chi2_law_on_white_noise_and_rejects_ar1():
     assert abs(np.mean(np.array(fitted) < 0.05) - 0.05) < 4.4 * np.sqrt(0.05 * 0.95 / len(fitted))
     assert np.isnan(_uncertainty.ljung_box(np.ones(100), lags=20))  # no variance: no test
     assert np.isnan(_uncertainty.ljung_box(white[0, :20], lags=20))  # too short
+
+
+# ---------------------------------------------------------------------------------------------
+# information criteria of fit_oe (known truth of a simulation)
+# ---------------------------------------------------------------------------------------------
+
+
+def test_log_likelihood_and_bic_against_the_simulated_noise():
+    # y = wc/s e^{-tau s} u + v, four runs with white v and four with AR(1) v (pole 0.8), its
+    # innovations e ~ N(0, 0.05²) known. At the fit with the true noise structure the
+    # maximised log-likelihood is at least the truth's, log N(e; 0, 0.05²) over the fitted
+    # samples, and above it by half a chi-square on the n_estimated parameters (< 10: its
+    # 99.9 % quantile for 5 is 10.3). BIC picks the true noise structure on every run.
+    # Measured: log-likelihood above the truth's by 0.4-2.0 (white, no noise model) and
+    # 0.4-3.8 (AR(1), "ar:1"); BIC margins 6.0-6.4 (white) and 439-573 (AR(1)).
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from analytic import DT, crossover_runs
+
+    from pvid_jax import fit_oe
+    from pvid_jax.runs import stack_runs
+
+    seeds, sigma = [1, 2, 3, 4], 0.05
+    clean = crossover_runs(2.0, 0.2, seeds=seeds)
+    signals, innovations = [], []
+    for pole in (0.0, 0.8):
+        for i, seed in enumerate(seeds):
+            e = sigma * np.random.default_rng(100 + seed).standard_normal(clean.n_samples)
+            signals.append({"input": clean.input[i], "output": clean.output[i] + scipy.signal.lfilter([1.0], [1.0, -pole], e)})
+            innovations.append(e)
+    runs = stack_runs(signals, dt=DT, names=[f"r{k}" for k in range(8)], conditions=["a"] * 8)
+    plain = fit_oe(runs, model="crossover", starts=2, noise_model=None)
+    ar1 = fit_oe(runs, model="crossover", starts=2, noise_model="ar:1")
+    assert (plain.n_estimated, ar1.n_estimated) == (4, 5)  # wc, tau, x0, bias (+ the AR pole)
+    white, coloured = slice(0, 4), slice(4, 8)
+    used = slice(plain.settings["burn_in_samples"], runs.n_samples - 2)  # the cubic hold reads 2 ahead
+    truth = scipy.stats.norm.logpdf(np.array(innovations)[:, used], scale=sigma).sum(axis=1)
+    above = np.r_[plain.log_likelihood[white], ar1.log_likelihood[coloured]] - truth
+    assert np.all((above >= 0) & (above < 10)), above
+    assert np.all(plain.bic[white] < ar1.bic[white]), (plain.bic, ar1.bic)
+    assert np.all(ar1.bic[coloured] < plain.bic[coloured] - 100), (plain.bic, ar1.bic)
+    np.testing.assert_allclose(plain.aic - plain.bic, 4 * (2 - np.log(runs.n_samples - plain.settings["burn_in_samples"] - 2)))
