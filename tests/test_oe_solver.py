@@ -150,6 +150,7 @@ def test_plain_output_error_alone_equals_in_a_batch():
     # is kept, and with it n_steps, is a tie decided by rounding)
     np.testing.assert_array_equal(alone.start_steps[0], batch.start_steps[1])
     np.testing.assert_allclose(alone.start_costs[0], batch.start_costs[1], rtol=1e-9)
+    np.testing.assert_allclose(alone.bic[0], batch.bic[1], rtol=1e-9)
 
 
 def test_noise_polynomials_recover_a_known_arma_output_noise():
