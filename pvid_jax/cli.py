@@ -171,6 +171,8 @@ class FitSummary:
             NaN where there is none; prediction_label names it.
         messages: ``[runs]`` why a run did not converge ("" when it did).
         coefficients: for ARX, {"a", "b", "bias"} arrays for the Table 3-style table.
+        bic: ``[runs]`` OEFit.bic, to compare noise models and structures fitted to the same
+            files (None for ARX).
     """
 
     model: str
@@ -192,6 +194,7 @@ class FitSummary:
     prediction_label: str
     messages: list = field(default_factory=list)
     coefficients: dict | None = None
+    bic: np.ndarray | None = None
 
 
 def arx_one_step_prediction(a, b_z, bias, u, y) -> np.ndarray:
@@ -317,7 +320,7 @@ def fit_oe_summary(runs, *, model: str, delay: str = "cubic", starts: int = 8, c
         whiteness_p=np.asarray(fit.whiteness_p, float), omega=np.asarray(omega), response=stack("response"),
         prediction=stack("prediction"),
         prediction_label=f"output error ({model}), simulated",
-        messages=[r["message"] for r in per_run],
+        messages=[r["message"] for r in per_run], bic=np.asarray(fit.bic, float),
     )
 
 
@@ -964,7 +967,8 @@ def _run_document(summary: FitSummary, runs, i: int) -> dict:
         "stderr": dict(zip(summary.param_names, summary.stderr[i].tolist())),
         "tau": summary.tau[i], "wc": summary.wc[i], "phase_margin_deg": summary.phase_margin_deg[i],
         "tau_e": summary.tau_e[i], "vaf": summary.vaf[i], "r2": summary.r2[i],
-        "whiteness_p": summary.whiteness_p[i], "samples": int(runs.lengths[i]),
+        "whiteness_p": summary.whiteness_p[i], "bic": None if summary.bic is None else summary.bic[i],
+        "samples": int(runs.lengths[i]),
     }
 
 

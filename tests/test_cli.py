@@ -250,7 +250,7 @@ def test_fit_json_document_and_report(campaign_folder, clean_campaign, tmp_path)
         assert 0.0 <= record["whiteness_p"] <= 1.0
         assert record["converged"] is True
         assert list(record["params"]) == ["a1", "a2", "a3", "b1", "b2", "b3", "B"] == list(record["stderr"])
-        assert record["tau"] is None  # ARX has no delay parameter
+        assert record["tau"] is None and record["bic"] is None  # ARX has no delay, and no likelihood here
         assert record["wc"] == pytest.approx(true_wc, rel=0.02)  # measured: within 0.9 %
         assert 99.9 < record["vaf"] <= 100 and 0.999 < record["r2"] <= 1
     # coefficients against a NumPy least-squares fit of the same file
@@ -314,6 +314,12 @@ def test_fit_output_error_crossover_model_recovers_analytic_truth(tmp_path):
         assert 99.0 < record["vaf"] <= 100.0  # percent, as for ARX
     assert document["settings"]["starts"] == 2 and document["settings"]["model"] == "crossover"
     assert document["settings"]["noise_model"] == "arma:1,1"  # fit_oe's default, recorded
+    # the library's information criterion, as fit_oe gives it for the same files and options
+    from pvid_jax import fit_oe, load_runs
+
+    fit = fit_oe(load_runs([tmp_path / "a.csv", tmp_path / "b.csv"], input="e", output="y"), model="crossover",
+                 starts=2)
+    np.testing.assert_allclose([r["bic"] for r in document["runs"]], fit.bic, rtol=1e-9)
 
 
 # --------------------------------------------------------------------------- bad input
