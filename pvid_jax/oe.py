@@ -875,7 +875,7 @@ def _solve_in_calls(devices, starts, data, runs_per_call, progress, threads, **s
     return tuple(np.concatenate(column)[order] for column in zip(*parts))
 
 
-def _solver_threads(threads, devices, runs: int, solver: str = "lm") -> int:
+def _solver_threads(threads, devices, runs: int, solver: str) -> int:
     """Groups of runs solved at once, each from its own thread: ``threads``, or by default, on
     a CPU, its cores (one XLA program keeps about one core busy: the clean campaign's lane
     pool took 5.0-5.5 s as one call, 3.5-3.6 s as two halves from two threads on 2 cores);
@@ -1856,12 +1856,12 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
         err = simulation_error[i, 0, used]
         vaf[i] = 1.0 - np.var(err) / np.var(y)
         r2[i] = 1.0 - np.sum(err**2) / np.sum(y**2)
+        by_channel = np.reshape(residual[i], (channels, -1))
         per_channel = [_uncertainty.ljung_box(r[used], lags=_uncertainty.WHITENESS_LAGS,
                                               fitted=cfg.noise[1] + cfg.noise[2])
-                       for r in np.reshape(residual[i], (channels, -1))]
+                       for r in by_channel]
         whiteness_p[i] = min(1.0, channels * np.min(per_channel))  # NaN if any channel has no test
-        log_likelihood[i] = _uncertainty.gaussian_log_likelihood(
-            np.reshape(residual[i], (channels, -1)), n_used[i], data["scale"][i])
+        log_likelihood[i] = _uncertainty.gaussian_log_likelihood(by_channel, n_used[i], data["scale"][i])
     sd = np.sqrt(np.clip(np.diagonal(cov, axis1=1, axis2=2), 0, None))
     sd_cr = np.sqrt(np.clip(np.diagonal(cov_cr, axis1=1, axis2=2), 0, None))
     corr = np.stack([_uncertainty.correlation(c) for c in cov])

@@ -334,4 +334,4 @@ def test_log_likelihood_and_bic_against_the_simulated_noise():
     assert np.all((above >= 0) & (above < 10)), above
     assert np.all(plain.bic[white] < ar1.bic[white]), (plain.bic, ar1.bic)
     assert np.all(ar1.bic[coloured] < plain.bic[coloured] - 100), (plain.bic, ar1.bic)
-    np.testing.assert_allclose(plain.aic - plain.bic, 4 * (2 - np.log(runs.n_samples - plain.settings["burn_in_samples"] - 2)))
+    np.testing.assert_allclose(plain.aic - plain.bic, 4 * (2 - np.log(used.stop - used.start)))
