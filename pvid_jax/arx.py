@@ -135,6 +135,18 @@ class ArxFit:
         condition_number: 2-norm condition number (largest/smallest singular value) of
             the observation matrix of the rows used (bias column included).
         n_rows: number of regression rows used.
+        residual_variance: mean square of the one-step prediction errors over the rows used
+            (output units², the maximum-likelihood variance).
+        log_likelihood: Gaussian log-likelihood of those errors at that variance,
+            -n_rows/2·(log(2π·residual_variance) + 1). n_estimated: coefficients estimated
+            per run (the free a's, the b's and B).
+        aic, bic: -2·log_likelihood + 2·n_estimated (Akaike) and + n_estimated·log(n_rows)
+            (Schwarz); fpe: Akaike's final prediction error, residual_variance·(1 + d/N)/(1 - d/N)
+            (d = n_estimated, N = n_rows; MATLAB's ``fpe``). Lower is better. They compare
+            entries fitted to the same rows: fit each with the same ``first_row`` (3, Table 1's
+            largest lag). They do not compare with :func:`~pvid_jax.fit_oe`'s, which fit other
+            samples and errors.
+        first_row: the first sample of each run (or window) fitted as a regression target.
         entry: Table 1 entry; dt: sample time in s; names, conditions: per run.
         window_start: ``[windows]`` start sample of each window, or None.
         window_length: samples per window, or None.
@@ -146,6 +158,13 @@ class ArxFit:
     r2: np.ndarray
     condition_number: np.ndarray
     n_rows: np.ndarray
+    residual_variance: np.ndarray
+    log_likelihood: np.ndarray
+    n_estimated: int
+    aic: np.ndarray
+    bic: np.ndarray
+    fpe: np.ndarray
+    first_row: int
     entry: int
     dt: float
     names: tuple[str, ...] = ()
@@ -192,12 +211,13 @@ class ArxFit:
         return {key: np.array([c[key] for c in flat]).reshape(shape) for key in ("wc", "phase_margin_deg", "tau_e")}
 
 
-def _fit_one(y, u, sample_mask, *, n_a, n_b, integrator, b_scale, bias):
-    """Least-squares ARX of one run: y, u, sample_mask ``[samples]`` -> (theta, r2, cond, rows).
+def _fit_one(y, u, sample_mask, target_mask, *, n_a, n_b, integrator, b_scale, bias):
+    """Least-squares ARX of one run: y, u, sample_mask, target_mask ``[samples]`` -> (theta,
+    r2, cond, rows, sum of squared errors).
 
-    theta = [a free..., b..., B?]. Rows whose samples are not all real are zeroed, which
-    removes them from the normal equations and leaves the singular values of the real
-    rows unchanged.
+    theta = [a free..., b..., B?]. A row n is used where the samples n-L..n are all real and
+    target_mask[n]; the others are zeroed, which removes them from the normal equations and
+    leaves the singular values of the used rows unchanged.
     """
     lag = max(n_a, n_b)
     n = y.shape[0]
@@ -206,7 +226,7 @@ def _fit_one(y, u, sample_mask, *, n_a, n_b, integrator, b_scale, bias):
     def delayed(x, i):  # x_{n-i} for the rows n = lag..n-1 (static slice)
         return x[lag - i:lag - i + rows]
 
-    valid = jnp.ones(rows, bool)
+    valid = delayed(target_mask, 0)
     for i in range(lag + 1):
         valid = valid & delayed(sample_mask, i)
     target = y[lag:]
@@ -226,18 +246,20 @@ def _fit_one(y, u, sample_mask, *, n_a, n_b, integrator, b_scale, bias):
     residual = (target - prediction) * weight
     r2 = 1.0 - jnp.sum(residual**2) / jnp.sum((target * weight) ** 2)
     condition = singular[0] / singular[-1]
-    return theta, r2, condition, jnp.sum(valid)
+    return theta, r2, condition, jnp.sum(valid), jnp.sum(residual**2)
 
 
 @functools.partial(jax.jit, static_argnames=("n_a", "n_b", "integrator", "b_scale", "bias"))
-def _fit_batch(y, u, masks, *, n_a, n_b, integrator, b_scale, bias):
-    """vmap over runs of a vmap over masks (windows): y, u ``[runs, samples]``, masks ``[runs, windows, samples]``."""
+def _fit_batch(y, u, masks, targets, *, n_a, n_b, integrator, b_scale, bias):
+    """vmap over runs of a vmap over windows: y, u ``[runs, samples]``, masks and targets
+    ``[runs, windows, samples]``."""
     one = functools.partial(_fit_one, n_a=n_a, n_b=n_b, integrator=integrator, b_scale=b_scale, bias=bias)
-    over_windows = jax.vmap(one, in_axes=(None, None, 0))
-    return jax.vmap(over_windows)(y, u, masks)
+    over_windows = jax.vmap(one, in_axes=(None, None, 0, 0))
+    return jax.vmap(over_windows)(y, u, masks, targets)
 
 
-def fit_arx(runs: Runs, *, entry: int = 8, bias: bool = True, window: tuple[int, int] | None = None) -> ArxFit:
+def fit_arx(runs: Runs, *, entry: int = 8, bias: bool = True, window: tuple[int, int] | None = None,
+            first_row: int | None = None) -> ArxFit:
     """Fit Table 1 structure ``entry`` to every run by least squares (the seed's NIPIP).
 
     Args:
@@ -247,6 +269,10 @@ def fit_arx(runs: Runs, *, entry: int = 8, bias: bool = True, window: tuple[int,
         window: ``(length, step)`` in samples for a sliding-window fit: windows start at
             0, step, 2 step, ... while they fit in the longest run; each window uses the rows
             whose samples lie inside it. Results gain a windows axis.
+        first_row: the first sample of each run (or window) fitted as a regression target;
+            None: the entry's own lag, max(na, nb). Entries fitted with the same first_row
+            (at least each one's lag; 3 covers Table 1) are fitted to the same rows, so their
+            ``aic``, ``bic`` and ``fpe`` compare.
 
     Returns:
         :class:`ArxFit`.
@@ -259,41 +285,48 @@ def fit_arx(runs: Runs, *, entry: int = 8, bias: bool = True, window: tuple[int,
     n_free_a = 0 if integrator else structure.n_a
     n_params = n_free_a + structure.n_b + int(bias)
     lag = max(structure.n_a, structure.n_b)
+    first = lag if first_row is None else first_row
+    if not (isinstance(first, (int, np.integer)) and first >= lag):
+        raise ValueError(f"first_row must be an integer of at least Table 1 entry {entry}'s lag {lag}; got {first_row!r}")
+    first = int(first)
     lengths = runs.lengths
     for name, length in zip(runs.names, lengths):
-        if length - lag < n_params:
+        if length - first < n_params:
             raise DataError(
-                f"run {name!r}: {length} real samples give {max(length - lag, 0)} regression rows; "
-                f"Table 1 entry {entry} {'with' if bias else 'without'} bias needs at least {n_params}"
+                f"run {name!r}: {length} real samples give {max(length - first, 0)} regression rows from sample "
+                f"{first}; Table 1 entry {entry} {'with' if bias else 'without'} bias needs at least {n_params}"
             )
     mask = runs.mask
+    samples = np.arange(runs.n_samples)
     if window is None:
         starts = None
         masks = mask[:, None, :]
     else:
         length, step = (int(v) for v in window)
-        if length - lag < n_params or step < 1 or length > runs.n_samples:
+        if length - first < n_params or step < 1 or length > runs.n_samples:
             raise ValueError(
-                f"window=(length, step) must have length - {lag} >= {n_params} (entry {entry}), step >= 1 "
-                f"and length <= {runs.n_samples} samples; got {window!r}"
+                f"window=(length, step) must have length - {first} >= {n_params} (entry {entry}, first_row "
+                f"{first}), step >= 1 and length <= {runs.n_samples} samples; got {window!r}"
             )
         starts = np.arange(0, runs.n_samples - length + 1, step)
-        samples = np.arange(runs.n_samples)
         inside = (samples[None, :] >= starts[:, None]) & (samples[None, :] < starts[:, None] + length)
         masks = mask[:, None, :] & inside[None, :, :]
+    targets = samples[None, None, :] >= (first if starts is None else starts[None, :, None] + first)
+    targets = np.broadcast_to(targets, masks.shape)
     with float64():
-        theta, r2, condition, n_rows = on_padded_rows(
-            lambda y, u, m: _fit_batch(y, u, m, n_a=structure.n_a, n_b=structure.n_b, integrator=integrator,
-                                       b_scale=runs.dt if structure.b_times_dt else 1.0, bias=bias),
-            runs.output, runs.input, masks)
+        theta, r2, condition, n_rows, squares = on_padded_rows(
+            lambda y, u, m, t: _fit_batch(y, u, m, t, n_a=structure.n_a, n_b=structure.n_b, integrator=integrator,
+                                          b_scale=runs.dt if structure.b_times_dt else 1.0, bias=bias),
+            runs.output, runs.input, masks, targets)
     if window is not None:
         # Every window has the same length: one reaching past a run's real samples is NaN.
         complete = np.array([[mask[i, s:s + length].all() for s in starts] for i in range(runs.n_runs)])
         theta = np.where(complete[..., None], theta, np.nan)
         r2 = np.where(complete, r2, np.nan)
         condition = np.where(complete, condition, np.nan)
+        squares = np.where(complete, squares, np.nan)
     else:
-        theta, r2, condition, n_rows = theta[:, 0], r2[:, 0], condition[:, 0], n_rows[:, 0]
+        theta, r2, condition, n_rows, squares = (v[:, 0] for v in (theta, r2, condition, n_rows, squares))
     if integrator:
         a = np.broadcast_to(np.asarray(structure.fixed_a), theta.shape[:-1] + (structure.n_a,)).copy()
         a = np.where(np.isnan(theta[..., :1]), np.nan, a)
@@ -301,8 +334,13 @@ def fit_arx(runs: Runs, *, entry: int = 8, bias: bool = True, window: tuple[int,
         a = theta[..., :n_free_a]
     b = theta[..., n_free_a:n_free_a + structure.n_b]
     bias_values = theta[..., -1] if bias else np.where(np.isnan(theta[..., 0]), np.nan, 0.0)
+    variance = squares / n_rows
+    log_likelihood = -0.5 * n_rows * (np.log(2.0 * np.pi * variance) + 1.0)
     return ArxFit(
         a=a, b=b, bias=bias_values, r2=r2, condition_number=condition, n_rows=n_rows,
+        residual_variance=variance, log_likelihood=log_likelihood, n_estimated=n_params,
+        aic=-2.0 * log_likelihood + 2.0 * n_params, bic=-2.0 * log_likelihood + n_params * np.log(n_rows),
+        fpe=variance * (1.0 + n_params / n_rows) / (1.0 - n_params / n_rows), first_row=first,
         entry=entry, dt=runs.dt, names=runs.names, conditions=runs.conditions,
         window_start=starts, window_length=None if window is None else length,
     )

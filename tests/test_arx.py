@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import scipy.optimize
 import scipy.signal
+import scipy.stats
 
 from pvid_jax import arx as arx_module
 from pvid_jax.arx import arx_model, fit_arx
@@ -269,3 +270,52 @@ def test_typed_in_seed_tables_equal_the_reference_file():
     reference = json.loads(SEED_TABLES.read_text())
     assert TABLE3 == {key: reference["table3_least_squares_means"][key] for key in TABLE3}
     np.testing.assert_array_equal(np.array(TABLE2), np.array(reference["table2_sum_of_sines"]["rows"]))
+
+
+def test_information_criteria_equal_numpy_and_scipy_oracles():
+    y, u = noisy_run(seed=4)
+    fit = fit_arx(one_run(y, u), entry=5, first_row=3)
+    phi, target = regressors(y, u, 2, 2)
+    phi, target = phi[1:], target[1:]  # rows n = 3.. instead of entry 5's own lag 2
+    theta, *_ = np.linalg.lstsq(phi, target, rcond=None)
+    errors = target - phi @ theta
+    n, d = len(target), phi.shape[1]
+    variance = np.mean(errors**2)
+    log_likelihood = scipy.stats.norm.logpdf(errors, scale=np.sqrt(variance)).sum()
+    assert fit.n_rows[0] == n == 597 and fit.n_estimated == d == 5 and fit.first_row == 3
+    np.testing.assert_allclose(np.r_[fit.a[0], fit.b[0], fit.bias[0]], theta, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(fit.residual_variance[0], variance, rtol=1e-10)
+    np.testing.assert_allclose(fit.log_likelihood[0], log_likelihood, rtol=1e-10)
+    np.testing.assert_allclose(fit.aic[0], -2 * log_likelihood + 2 * d, rtol=1e-10)
+    np.testing.assert_allclose(fit.bic[0], -2 * log_likelihood + d * np.log(n), rtol=1e-10)
+    np.testing.assert_allclose(fit.fpe[0], variance * (n + d) / (n - d), rtol=1e-10)
+    # the default rows start at the entry's own lag
+    assert fit_arx(one_run(y, u), entry=5).n_rows[0] == 598
+    with pytest.raises(ValueError, match="first_row.*entry 8's lag 3"):
+        fit_arx(one_run(y, u), entry=8, first_row=2)
+
+
+@pytest.mark.parametrize("truth", [3, 6, 5, 8])
+def test_bic_selects_the_simulated_structure(truth):
+    """20 runs of a Table 1 structure with white equation error (sd 0.05, known): BIC over
+    entries 1, 2, 3, 6, 5 and 8 fitted to the same rows picks the true structure on at least
+    18 runs (measured: 19, 19, 19, 20; AIC: 13, 15, 15, 20), and the true structure's maximised
+    log-likelihood exceeds the true errors' by half a chi-square on its coefficients and the
+    variance (measured 0.3-10.3), below that distribution's 1e-4 upper tail."""
+    a, b = true_coefficients(truth)
+    signals, innovations = [], []
+    for seed in range(20):
+        rng = np.random.default_rng(100 + seed)
+        u = rng.standard_normal(600)
+        e = 0.05 * rng.standard_normal(600)
+        signals.append(dict(input=u, output=simulate(a, b, u, bias=0.1, noise=e)))
+        innovations.append(e[3:])
+    runs = stack_runs(signals, dt=DT, names=tuple(f"run{i}" for i in range(20)), conditions=("",) * 20)
+    entries = (1, 2, 3, 6, 5, 8)
+    fits = {entry: fit_arx(runs, entry=entry, first_row=3) for entry in entries}
+    picked = np.array(entries)[np.argmin(np.stack([fits[e].bic for e in entries]), axis=0)]
+    assert np.sum(picked == truth) >= 18, picked
+    true_log_likelihood = np.array([scipy.stats.norm.logpdf(e, scale=0.05).sum() for e in innovations])
+    gain = fits[truth].log_likelihood - true_log_likelihood
+    assert np.all(gain > 0), gain
+    assert np.all(gain < 0.5 * scipy.stats.chi2.ppf(1 - 1e-4, fits[truth].n_estimated + 1)), gain
