@@ -173,6 +173,8 @@ class FitSummary:
         coefficients: for ARX, {"a", "b", "bias"} arrays for the Table 3-style table.
         bic: ``[runs]`` OEFit.bic, to compare noise models and structures fitted to the same
             files (None for ARX).
+        in_band: ``[runs]`` OEFit.crossover()["in_band"]: a crossover below the Nyquist
+            frequency (None for ARX, whose w' reading has no such limit).
     """
 
     model: str
@@ -195,6 +197,7 @@ class FitSummary:
     messages: list = field(default_factory=list)
     coefficients: dict | None = None
     bic: np.ndarray | None = None
+    in_band: np.ndarray | None = None
 
 
 def arx_one_step_prediction(a, b_z, bias, u, y) -> np.ndarray:
@@ -320,7 +323,7 @@ def fit_oe_summary(runs, *, model: str, delay: str = "cubic", starts: int = 8, c
         whiteness_p=np.asarray(fit.whiteness_p, float), omega=np.asarray(omega), response=stack("response"),
         prediction=stack("prediction"),
         prediction_label=f"output error ({model}), simulated",
-        messages=[r["message"] for r in per_run], bic=np.asarray(fit.bic, float),
+        messages=[r["message"] for r in per_run], bic=np.asarray(fit.bic, float), in_band=stack("in_band"),
     )
 
 
@@ -375,6 +378,7 @@ def _oe_run_record(fit, j, omega, plant, runs, i) -> dict:
         wc=float(np.asarray(crossover["wc"])[j]), phase_margin_deg=float(np.asarray(crossover["phase_margin_deg"])[j]),
         tau_e=float(np.asarray(crossover["tau_e"])[j]), vaf=100.0 * float(np.asarray(fit.vaf, float)[j]),  # OEFit: fraction
         r2=float(np.asarray(fit.r2, float)[j]), response=response, prediction=prediction, message=message,
+        in_band=bool(np.asarray(crossover["in_band"])[j]),
     )
 
 
@@ -942,6 +946,10 @@ def fit_command(args) -> int:
     if args.report:
         fit_report(Path(args.report), summary, runs, document, plant=plant, progress=progress if long_batch else None)
         print(f"report: {Path(args.report) / 'index.html'}")
+    if summary.in_band is not None and not summary.in_band.all():
+        names = ", ".join(runs.names[i] for i in np.flatnonzero(~summary.in_band))
+        print(f"pvid fit: {np.sum(~summary.in_band)} of {runs.n_runs} run(s) have no crossover below the Nyquist "
+              f"frequency, so their wc and phase margin are not determined by the samples: {names}", file=sys.stderr)
     bad = [runs.names[i] for i in np.flatnonzero(~summary.converged)]
     if bad:
         reasons = "; ".join(f"{runs.names[i]}: {summary.messages[i] or 'did not converge'}"
@@ -968,6 +976,7 @@ def _run_document(summary: FitSummary, runs, i: int) -> dict:
         "tau": summary.tau[i], "wc": summary.wc[i], "phase_margin_deg": summary.phase_margin_deg[i],
         "tau_e": summary.tau_e[i], "vaf": summary.vaf[i], "r2": summary.r2[i],
         "whiteness_p": summary.whiteness_p[i], "bic": None if summary.bic is None else summary.bic[i],
+        "crossover_in_band": None if summary.in_band is None else bool(summary.in_band[i]),
         "samples": int(runs.lengths[i]),
     }
 

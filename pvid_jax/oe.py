@@ -1368,9 +1368,18 @@ class FittedModel:
         return h * _plant_response(self.plant, omega) if open_loop else h
 
     def crossover(self) -> dict:
-        """dict(wc rad/s, phase_margin_deg deg, tau_e s) of the open loop (H·Yc when a plant is given)."""
+        """dict(wc rad/s, phase_margin_deg deg, tau_e s) of the open loop (H·Yc when a plant is
+        given), and in_band (:meth:`OEFit.crossover`)."""
         values = _crossover_values(self.model, {k: np.array([v]) for k, v in self.params.items()}, self.plant)
-        return {k: float(v[0]) for k, v in values.items()}
+        out = {k: float(v[0]) for k, v in values.items()}
+        return out | {"in_band": bool(_in_band(self.model, values["wc"])[0])}
+
+
+def _in_band(model: Model, wc):
+    """Whether each crossover exists and lies below the Nyquist frequency the model was fitted at."""
+    nyquist = np.inf if model.nyquist is None else model.nyquist
+    with np.errstate(invalid="ignore"):
+        return np.isfinite(wc) & (np.asarray(wc) < nyquist)
 
 
 def _crossover_values(model: Model, params: dict, plant, *, grid=None):
@@ -1528,6 +1537,10 @@ class OEFit:
         wc_stderr, phase_margin_deg_stderr, tau_e_stderr propagated from the parameter
         covariance (Morelli-corrected when ``corrected``, else Cramér-Rao) through the
         implicit-function gradients at |L(j wc)| = 1. NaN where there is no crossing.
+        in_band: ``[runs]`` bool, False where there is no crossing or it lies above the
+        Nyquist frequency π/dt of the samples fitted (``model.nyquist``): the fitted gain
+        there is extrapolated, not measured, so such a wc (and its phase margin) is not a
+        result of the data, even where the fit converged (README, "Status and known limits").
         """
         values = _crossover_values(self.model, self.params, self.plant)
         wc = values["wc"]
@@ -1540,6 +1553,7 @@ class OEFit:
         for key, grad in (("wc", dwc), ("phase_margin_deg", dpm_deg), ("tau_e", dtau_e)):
             var = np.einsum("ra,rab,rb->r", grad, cov, grad)
             out[f"{key}_stderr"] = np.where(np.isfinite(wc), np.sqrt(np.clip(var, 0, None)), np.nan)
+        out["in_band"] = _in_band(self.model, wc)
         return out
 
 

@@ -251,6 +251,7 @@ def test_fit_json_document_and_report(campaign_folder, clean_campaign, tmp_path)
         assert record["converged"] is True
         assert list(record["params"]) == ["a1", "a2", "a3", "b1", "b2", "b3", "B"] == list(record["stderr"])
         assert record["tau"] is None and record["bic"] is None  # ARX has no delay, and no likelihood here
+        assert record["crossover_in_band"] is None  # the w' reading has no Nyquist limit
         assert record["wc"] == pytest.approx(true_wc, rel=0.02)  # measured: within 0.9 %
         assert 99.9 < record["vaf"] <= 100 and 0.999 < record["r2"] <= 1
     # coefficients against a NumPy least-squares fit of the same file
@@ -311,6 +312,7 @@ def test_fit_output_error_crossover_model_recovers_analytic_truth(tmp_path):
         assert record["wc"] == pytest.approx(record["params"]["wc"], rel=1e-6)
         assert record["phase_margin_deg"] == pytest.approx(90 - np.degrees(record["wc"] * record["tau"]), abs=1e-3)
         assert record["tau_e"] == pytest.approx(record["tau"], rel=1e-4)
+        assert record["crossover_in_band"] is True and record["wc"] < np.pi / dt  # below the Nyquist frequency
         assert 99.0 < record["vaf"] <= 100.0  # percent, as for ARX
     assert document["settings"]["starts"] == 2 and document["settings"]["model"] == "crossover"
     assert document["settings"]["noise_model"] == "arma:1,1"  # fit_oe's default, recorded
