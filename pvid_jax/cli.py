@@ -313,72 +313,21 @@ def fit_oe_summary(runs, *, model: str, delay: str = "cubic", starts: int = 8, c
         options.update(runs_per_call=chunk, progress=lambda done, total: progress(
             f"output-error fit: {done} of {total} runs done"))
     fit = oe.fit_oe(runs, **options)
-    per_run = [_oe_run_record(fit, i, omega, plant, runs, i) for i in range(n)]
-    names = list(per_run[0]["param_names"])
-    stack = lambda key: np.array([r[key] for r in per_run])
-    return FitSummary(
-        model=model, method="oe", param_names=names, params=stack("params"), stderr=stack("stderr"),
-        converged=stack("converged").astype(bool), tau=stack("tau"), wc=stack("wc"),
-        phase_margin_deg=stack("phase_margin_deg"), tau_e=stack("tau_e"), vaf=stack("vaf"), r2=stack("r2"),
-        whiteness_p=np.asarray(fit.whiteness_p, float), omega=np.asarray(omega), response=stack("response"),
-        prediction=stack("prediction"),
-        prediction_label=f"output error ({model}), simulated",
-        messages=[r["message"] for r in per_run], bic=np.asarray(fit.bic, float), in_band=stack("in_band"),
-    )
-
-
-def _as_array(value, n):
-    return np.broadcast_to(np.asarray(value, dtype=float), (n,)) if np.ndim(value) == 0 else np.asarray(value, float)
-
-
-def _oe_run_record(fit, j, omega, plant, runs, i) -> dict:
-    """Run j of an OEFit (run i of the batch) as plain NumPy values."""
-    params = fit.params
-    if isinstance(params, dict):
-        names = list(params)
-        values = np.array([np.asarray(params[k], float)[j] for k in names])
-    else:
-        names = list(getattr(fit, "param_names"))
-        values = np.asarray(params, float)[j]
-    stderr_source = getattr(fit, "stderr", None)
-    if isinstance(stderr_source, dict):
-        stderr = np.array([np.asarray(stderr_source.get(k, np.nan), float).reshape(-1)[j]
-                           if np.ndim(stderr_source.get(k, np.nan)) else np.nan for k in names])
-    elif stderr_source is not None:
-        stderr = np.asarray(stderr_source, float)[j]
-    else:
-        stderr = np.full(len(names), np.nan)
+    names = list(fit.params)
     crossover = fit.crossover()
-    response = np.asarray(fit.frequency_response(omega))[j]
-    # fit.crossover() already includes the plant when fit_oe was given one
-    if plant is not None and not getattr(fit, "includes_plant", True):
-        response = open_loop_response(response, omega, plant)
-    length = int(runs.lengths[i])
-    prediction = np.full(runs.n_samples, np.nan)
-    predicted = getattr(fit, "prediction", None)
-    if predicted is None and hasattr(fit, "simulate"):
-        predicted = fit.simulate()
-    if predicted is not None:
-        predicted = np.asarray(predicted, float)[j]
-        prediction[:min(length, predicted.size)] = predicted[:length]
-    converged = bool(np.asarray(fit.converged)[j])
-    message = ""
-    if not converged:
-        reasons = getattr(fit, "messages", None) or getattr(fit, "message", None)
-        result = getattr(fit, "result", None)
-        if reasons is not None:
-            message = str(np.asarray(reasons, dtype=object)[j])
-        else:
-            message = "the solver did not converge"
-            if result is not None:
-                message += f" (solver result: {np.asarray(result, dtype=object)[j]})"
-    return dict(
-        param_names=names, params=values, stderr=stderr, converged=converged,
-        tau=float(np.asarray(fit.tau, float)[j]),
-        wc=float(np.asarray(crossover["wc"])[j]), phase_margin_deg=float(np.asarray(crossover["phase_margin_deg"])[j]),
-        tau_e=float(np.asarray(crossover["tau_e"])[j]), vaf=100.0 * float(np.asarray(fit.vaf, float)[j]),  # OEFit: fraction
-        r2=float(np.asarray(fit.r2, float)[j]), response=response, prediction=prediction, message=message,
-        in_band=bool(np.asarray(crossover["in_band"])[j]),
+    messages = ["" if ok else f"the solver did not converge (solver result: {result})"
+                for ok, result in zip(fit.converged, fit.result)]
+    return FitSummary(
+        model=model, method="oe", param_names=names,
+        params=np.stack([np.asarray(fit.params[k], float) for k in names], axis=1),
+        stderr=np.stack([np.asarray(fit.stderr[k], float) for k in names], axis=1),
+        converged=np.asarray(fit.converged, bool), tau=np.asarray(fit.tau, float), wc=crossover["wc"],
+        phase_margin_deg=crossover["phase_margin_deg"], tau_e=crossover["tau_e"],
+        vaf=100.0 * np.asarray(fit.vaf, float), r2=np.asarray(fit.r2, float),  # VAF in %, as for ARX
+        whiteness_p=np.asarray(fit.whiteness_p, float), omega=np.asarray(omega),
+        response=fit.frequency_response(omega),  # the open loop: Yp·Yc with a plant
+        prediction=fit.simulated[:, 0], prediction_label=f"output error ({model}), simulated",
+        messages=messages, bic=np.asarray(fit.bic, float), in_band=crossover["in_band"],
     )
 
 

@@ -1448,6 +1448,11 @@ class OEFit:
         residual_variance: ``[runs]`` variance of the one-step prediction errors in output units².
         vaf: ``[runs]`` variance accounted for, 1 - var(y - ŷ)/var(y), ŷ the simulated output.
         r2: ``[runs]`` 1 - Σ(y - ŷ)²/Σy² (the seed's Eq. 14 form) of the simulated output.
+        simulated: ``[runs, channels, samples]`` ŷ, the fitted model's simulated measured
+            channels (from the fitted initial state, bias included, no noise model: what vaf
+            and r2 compare with y), NaN past each run's length. Channel 0 is the output; a
+            closed-loop fit with a plant also simulates the error (channel 1, as
+            ``runs.input``).
         whiteness_p: ``[runs]`` residual analysis: the Ljung-Box p-value of the whitened
             one-step prediction errors over 20 lags, less the noise
             model's parameters (the smallest over the measured channels, times their number).
@@ -1489,6 +1494,7 @@ class OEFit:
     residual_variance: np.ndarray
     vaf: np.ndarray
     r2: np.ndarray
+    simulated: np.ndarray
     whiteness_p: np.ndarray
     stderr: dict
     stderr_cramer_rao: dict
@@ -1890,12 +1896,14 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
         identifiable = np.zeros(n_runs, bool)
     n_states = beta.shape[1] - channels
     n_estimated = z_best.shape[1] + n_linear
+    past_end = np.arange(n_samples)[None, None, :] >= runs.lengths[:, None, None]
+    simulated = np.where(past_end, np.nan, data["y"] - simulation_error)
     return OEFit(
         model=model, plant=cfg.plant, params=physical, tau=tau, converged=converged,
         result=tuple(_RESULT_NAMES[c] for c in code_best), n_steps=np.asarray(steps), cost=cost_best,
         start_costs=start_costs, start_converged=start_converged, start_steps=np.asarray(start_steps),
         start_delays=np.asarray(delays),
-        residual_variance=variance, vaf=vaf, r2=r2, whiteness_p=whiteness_p,
+        residual_variance=variance, vaf=vaf, r2=r2, simulated=simulated, whiteness_p=whiteness_p,
         stderr={n: sd[:, j] for j, n in enumerate(model.param_names)},
         stderr_cramer_rao={n: sd_cr[:, j] for j, n in enumerate(model.param_names)},
         covariance=cov, covariance_cramer_rao=cov_cr, correlation=corr, delay_identifiable=identifiable,

@@ -300,8 +300,10 @@ def test_fit_output_error_crossover_model_recovers_analytic_truth(tmp_path):
                    fmt="%.12g")
     json_path = tmp_path / "oe.json"
     result = pvid("fit", tmp_path / "a.csv", tmp_path / "b.csv", "--input", "e", "--output", "y",
-                  "--model", "crossover", "--starts", "2", "--json", json_path)
+                  "--model", "crossover", "--starts", "2", "--json", json_path, "--report", tmp_path / "report")
     assert result.returncode == 0, result.stderr
+    # each run's time history, measured against the fit's simulated output
+    assert sorted(p.name for p in (tmp_path / "report").glob("time_*.png")) == ["time_001_a.png", "time_002_b.png"]
     document = json.loads(json_path.read_text())
     for record in document["runs"]:
         wc, tau = truth[record["file"]]

@@ -43,6 +43,11 @@ def test_seed_loop_noise_free_crossover_nm():
     assert fit.params["wn"][0] == pytest.approx(10.0, rel=2e-2)
     assert fit.params["zeta"][0] == pytest.approx(0.2, rel=2e-2)
     assert fit.crossover()["wc"][0] == pytest.approx(truth["wc"], rel=3e-3)
+    # the simulated output reproduces the fine-grid simulation's samples (measured: 5e-5 of the peak)
+    fitted = slice(fit.settings["burn_in_samples"], None)
+    assert fit.simulated.shape == (1, 1, runs.n_samples)
+    error = fit.simulated[0, 0, fitted] - runs.output[0, fitted]
+    assert np.max(np.abs(error)) < 5e-4 * np.max(np.abs(runs.output[0]))
 
 
 @pytest.mark.parametrize("delay, expected_tau", [("zoh", 0.15 - synthetic.DT / 2), ("foh", 0.15), ("pade:6", 0.15)])
@@ -112,6 +117,14 @@ def test_seed_loop_pilot_output_with_a_known_plant(closed_loop):
     assert fit.params["wn1"][0] == pytest.approx(10.0, rel=2e-2)
     assert fit.params["zeta1"][0] == pytest.approx(0.2, rel=2e-2)
     assert fit.crossover()["wc"][0] == pytest.approx(runs.truth[0]["wc"], rel=3e-3)  # of Yp·Yc
+    # the simulated channels against the noise-free samples: the stick, and in closed loop the
+    # error (measured rms: 5.4e-4, and 3.6e-4 and 1.2e-4 in closed loop, of the measurements' rms)
+    measured = (runs.output[0], runs.input[0])[: 2 if closed_loop else 1]
+    fitted = slice(fit.settings["burn_in_samples"], -2)  # the cubic hold's look-ahead ends 2 samples early
+    assert fit.simulated.shape == (1, len(measured), runs.n_samples)
+    for simulated, channel in zip(fit.simulated[0], measured):
+        error = simulated[fitted] - channel[fitted]
+        assert np.sqrt(np.mean(error**2)) < 2e-3 * np.sqrt(np.mean(channel[fitted] ** 2))
 
 
 def test_clean_campaign_precision_k_s():
