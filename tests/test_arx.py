@@ -125,7 +125,7 @@ def batch(lengths=(600, 600, 600)):
     return stack_runs(signals, dt=DT, names=names, conditions=("3g",) * len(lengths))
 
 
-FIELDS = ("a", "b", "bias", "r2", "condition_number")
+FIELDS = ("a", "b", "bias", "r2", "condition_number", "residual_variance", "bic")
 
 
 def test_batched_equals_loop_over_runs():
@@ -163,6 +163,12 @@ def test_window_fits_equal_fits_of_the_slices():
                 np.testing.assert_allclose(getattr(fit, name)[run, k], getattr(alone, name)[0], rtol=1e-11, atol=1e-13)
     # 450 samples hold windows starting at 0, 100, 200 only.
     np.testing.assert_array_equal(np.isfinite(fit.r2[1]), [True, True, True, False, False])
+    # first_row counts from each window's start
+    later = fit_arx(runs, entry=5, window=(200, 100), first_row=3)
+    piece = one_run(runs.output[0, 100:300], runs.input[0, 100:300])
+    alone = fit_arx(piece, entry=5, first_row=3)
+    assert later.n_rows[0, 1] == alone.n_rows[0] == 197
+    np.testing.assert_allclose(later.bic[0, 1], alone.bic[0], rtol=1e-10)
 
 
 def test_new_data_of_the_same_shape_does_not_recompile():
