@@ -156,14 +156,12 @@ def test_a_crossover_above_the_nyquist_frequency_is_flagged():
     # The stick of the seed loop with white noise there (run 0 of the README's 24), Yp fitted
     # with Yc = 1/s known. With noise_model="ar:8" the fit converges to an undamped mode at the
     # Nyquist frequency, the loop crossing over at 47.2 rad/s (measured) above pi/dt = 37.7:
-    # not a result of the samples. The default noise model's crossover is 2.11 rad/s, in band.
+    # not a result of the samples. (The default noise model's crossover is 2.11 rad/s, in band;
+    # tests/test_cli.py checks in-band crossovers.)
     runs = synthetic.seed_loop(noise="white", n_runs=N_WHITE, seed=11, output="pilot").select([0])
     truth = runs.truth[0]["wc"]  # 2.08 rad/s
     nyquist = np.pi / runs.dt
-    options = dict(model="precision", plant=((1.0,), (1.0, 0.0)))
-    wild = fit_oe(runs, noise_model="ar:8", **options)
+    wild = fit_oe(runs, model="precision", plant=((1.0,), (1.0, 0.0)), noise_model="ar:8")
     crossover = wild.crossover()
     assert wild.converged[0] and crossover["wc"][0] > nyquist > 10 * truth
     assert not crossover["in_band"][0] and wild.model_for(0).crossover()["in_band"] is False
-    sound = fit_oe(runs, **options).crossover()
-    assert sound["wc"][0] == pytest.approx(truth, rel=0.05) and sound["in_band"][0]
