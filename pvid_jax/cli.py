@@ -97,7 +97,8 @@ def _oe_model_names() -> tuple[str, ...]:
 def parse_coefficients(text: str, option: str) -> np.ndarray:
     """'1,0.5,2' -> array; a clear UsageError naming the option otherwise."""
     try:
-        values = np.array([float(v) for v in str(text).replace(";", ",").split(",") if v.strip()], dtype=float)
+        # an empty field is an error, not a dropped coefficient: '1,,0' is not '1,0'
+        values = np.array([float(v) for v in str(text).replace(";", ",").split(",")], dtype=float)
     except ValueError:
         raise UsageError(f"{option} {text!r}: give numbers separated by commas, descending powers of s, "
                          "e.g. 1,0 for s") from None

@@ -703,6 +703,13 @@ def _sample_time(table: _Table, time_index, dt):
         off = t - dt * np.arange(len(t))
         spread = float(np.max(off) - np.min(off))
         allowed = q + 1e-3 * dt
+        # rounding moves a step by less than q; a lost or repeated sample moves it by dt
+        step_off = np.abs(np.diff(t) - dt)
+        slip = int(np.argmax(step_off)) + 1
+        if spread <= allowed and step_off[slip - 1] >= q * (1 - 1e-6):
+            raise DataError(f"{name}: the time column '{column}' steps by {t[slip] - t[slip - 1]:.9g} s into "
+                            f"{table.where(slip)}, which its rounding to {decimals} decimal(s) cannot explain "
+                            f"with dt={dt:.9g} s: a sample is missing or repeated there")
         if spread <= allowed:
             return dt
         worst = int(np.argmax(np.abs(off - np.median(off))))
@@ -833,6 +840,12 @@ def _read_text(file: Path, name: str, column_names, sep):
     content_width = max(widths)
     raw_width = max(len(row) for row in rows)
     first_data_line = numbers[0]
+    if sep == " ":
+        short = next((i for i, row in enumerate(rows) if len(row) < content_width), None)
+        if short is not None:
+            raise DataError(f"{name}: line {numbers[short]} has {len(rows[short])} values but other rows have "
+                            f"{content_width}; in a whitespace-separated file a missing value would shift the next "
+                            "ones into the wrong columns, so fill it or remove the row")
 
     def first_line_wider_than(count: int) -> int:
         return next((numbers[i] for i, w in enumerate(widths) if w > count), first_data_line)
@@ -943,6 +956,10 @@ def _variables_table(name, variables: dict, column_names, kind: str):
         if len(block) != len(column_names):
             raise DataError(f"{name}: columns= gives {len(column_names)} names but variable '{key}' has "
                             f"{len(block)} columns; give one name per column")
+        clash = sorted(set(column_names) & (set(columns) - set(block)))
+        if clash:
+            raise DataError(f"{name}: columns= names {clash} for columns of '{key}', but the file has a 1-D variable "
+                            "of that name too; choose other names")
         renamed = {}
         for c, value in columns.items():
             renamed[column_names[block.index(c)] if c in block else c] = value

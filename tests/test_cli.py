@@ -526,3 +526,11 @@ def test_fit_real_so_file_without_columns_names_the_fix(cphs_dir):
         "the rows have 7 values (line 12) (the header's last name 'state...' seems to stand for 2 columns); columns "
         "are never shifted or dropped: pass --columns with 7 names, e.g. --columns "
         "time,realtime,ref,inp,dis,state1,state2"]
+
+
+def test_coefficients_with_an_empty_field_are_refused():
+    from pvid_jax.cli import UsageError, parse_coefficients
+
+    np.testing.assert_array_equal(parse_coefficients(" 1, 0.5 ;2", "--plant-den"), [1.0, 0.5, 2.0])
+    with pytest.raises(UsageError, match="--plant-den '1,,0'"):
+        parse_coefficients("1,,0", "--plant-den")  # not silently 1,0

@@ -626,3 +626,38 @@ def test_skip_bad_with_nothing_left(tmp_path):
     with pytest.raises(DataError) as excinfo:
         load_one(tmp_path, skip_bad=True)
     assert "no usable runs" in message(excinfo) and "only.csv" in message(excinfo)
+
+
+def test_whitespace_row_with_a_missing_value_is_refused(tmp_path):
+    # "t u y r" with u missing on one row would read y as u and r as y: refused, naming the line
+    text = csv_text(make_signals(), sep=" ").splitlines()
+    cells = text[10].split()
+    text[10] = " ".join(cells[:1] + cells[2:])
+    path = write(tmp_path / "spaces.txt", "\n".join(text) + "\n")
+    with pytest.raises(DataError) as excinfo:
+        load_one(path)
+    assert message(excinfo).startswith("spaces.txt: line 11 has 3 values but other rows have 4")
+    assert load_one(write(tmp_path / "full.txt", csv_text(make_signals(), sep=" "))).n_samples == N
+
+
+def test_exact_time_with_a_lost_sample_is_refused_even_with_dt(tmp_path):
+    # 100 Hz written with 2 decimals is exact: a step of 0.02 s is a lost sample, which the
+    # 2-decimal rounding cannot explain, dt= or not
+    signals = make_signals()
+    signals["time"] = np.r_[np.arange(30), np.arange(31, N + 1)] * 0.01
+    lines = ["time,u,y,r"] + [f"{t:.2f}," + ",".join(repr(float(v)) for v in (u, y, r))
+                              for t, u, y, r in zip(*signals.values())]
+    path = write(tmp_path / "gap.csv", "\n".join(lines))
+    with pytest.raises(DataError) as excinfo:
+        load_one(path, dt=0.01)
+    text = message(excinfo)
+    assert text.startswith("gap.csv:") and "0.02 s into sample 30 (line 32)" in text and "missing or repeated" in text
+
+
+def test_npz_columns_that_clash_with_a_variable_are_refused(tmp_path):
+    signals = make_signals()
+    matrix = np.column_stack([signals["u"], signals["y"], signals["r"]])
+    np.savez(tmp_path / "a.npz", time=signals["time"], data=matrix)
+    with pytest.raises(DataError) as excinfo:
+        load_runs(tmp_path / "a.npz", input="y", output="u", columns=["time", "u", "y"])
+    assert message(excinfo).startswith("a.npz: columns= names ['time']")
