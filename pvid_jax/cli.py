@@ -175,7 +175,9 @@ class FitSummary:
         bic: ``[runs]`` OEFit.bic, to compare noise models and structures fitted to the same
             files (None for ARX).
         in_band: ``[runs]`` OEFit.crossover()["in_band"]: a crossover below the Nyquist
-            frequency (None for ARX, whose w' reading has no such limit).
+            frequency (None for ARX, whose w' reading has no such limit). The statistics by
+            condition, the Wilcoxon test and the crossover figure leave the others out.
+        delay_identifiable: ``[runs]`` OEFit.delay_identifiable (None for ARX).
     """
 
     model: str
@@ -199,6 +201,12 @@ class FitSummary:
     coefficients: dict | None = None
     bic: np.ndarray | None = None
     in_band: np.ndarray | None = None
+    delay_identifiable: np.ndarray | None = None
+
+    def determined(self, values) -> np.ndarray:
+        """``values`` (wc, phase margin or tau_e per run) with NaN where the crossover is out of band."""
+        values = np.asarray(values, float)
+        return values if self.in_band is None else np.where(self.in_band, values, np.nan)
 
 
 def arx_one_step_prediction(a, b_z, bias, u, y) -> np.ndarray:
@@ -329,6 +337,7 @@ def fit_oe_summary(runs, *, model: str, delay: str = "cubic", starts: int = 8, c
         response=fit.frequency_response(omega),  # the open loop: Yp·Yc with a plant
         prediction=fit.simulated[:, 0], prediction_label=f"output error ({model}), simulated",
         messages=messages, bic=np.asarray(fit.bic, float), in_band=crossover["in_band"],
+        delay_identifiable=np.asarray(fit.delay_identifiable, bool),
     )
 
 
@@ -428,19 +437,23 @@ def rho_squared(points: FourierPoints, rows) -> np.ndarray | None:
 
 
 def condition_statistics(summary: FitSummary, conditions) -> dict:
-    """Per condition: n, mean and sample std of wc (rad/s), phase margin (deg), tau_e (s), tau (s)."""
+    """Per condition: n, mean and sample std of wc (rad/s), phase margin (deg), tau_e (s), tau (s),
+    VAF and R², and how many runs have no crossover (none below the Nyquist frequency for an
+    output-error fit: those are left out of the crossover's statistics)."""
     labels = np.asarray(conditions, dtype=object)
+    wc = summary.determined(summary.wc)
     out = {}
     for name in dict.fromkeys(conditions):
         rows = labels == name
         entry = {"n": int(rows.sum())}
-        for key, values in (("wc", summary.wc), ("phase_margin_deg", summary.phase_margin_deg),
-                            ("tau_e", summary.tau_e), ("tau", summary.tau), ("vaf", summary.vaf), ("r2", summary.r2)):
+        for key, values in (("wc", wc), ("phase_margin_deg", summary.determined(summary.phase_margin_deg)),
+                            ("tau_e", summary.determined(summary.tau_e)), ("tau", summary.tau), ("vaf", summary.vaf),
+                            ("r2", summary.r2)):
             v = np.asarray(values, float)[rows]
             v = v[np.isfinite(v)]
             entry[f"{key}_mean"] = float(v.mean()) if v.size else float("nan")
             entry[f"{key}_std"] = float(v.std(ddof=1)) if v.size > 1 else float("nan")
-        entry["n_without_crossover"] = int(np.sum(~np.isfinite(np.asarray(summary.wc)[rows])))
+        entry["n_without_crossover"] = int(np.sum(~np.isfinite(wc[rows])))
         out[name] = entry
     return out
 
@@ -452,7 +465,7 @@ def compare_crossover(summary: FitSummary, conditions) -> dict | None:
     if len(set(conditions)) != 2:
         return None
     try:
-        result = compare_conditions(summary.wc, conditions)
+        result = compare_conditions(summary.determined(summary.wc), conditions)
     except ValueError:
         return None
     return {"test": result["test"], "conditions": list(result["conditions"]), "statistic": result["statistic"],
@@ -535,7 +548,7 @@ def crossover_figure(directory: Path, summaries: list[FitSummary], runs, compari
 
     labels = np.asarray(runs.conditions, dtype=object)
     conditions = list(dict.fromkeys(runs.conditions))
-    values = {_summary_label(s): {c: s.wc[labels == c] for c in conditions} for s in summaries}
+    values = {_summary_label(s): {c: s.determined(s.wc)[labels == c] for c in conditions} for s in summaries}
     p = {_summary_label(s): (comparisons.get(s.model) or {}).get("p") for s in summaries}
     truth_groups = None if truth is None else {c: truth[labels == c] for c in conditions}
     figure = report.crossover_strip_figure(values, p=p, truth=truth_groups,
@@ -927,6 +940,7 @@ def _run_document(summary: FitSummary, runs, i: int) -> dict:
         "tau_e": summary.tau_e[i], "vaf": summary.vaf[i], "r2": summary.r2[i],
         "whiteness_p": summary.whiteness_p[i], "bic": None if summary.bic is None else summary.bic[i],
         "crossover_in_band": None if summary.in_band is None else bool(summary.in_band[i]),
+        "delay_identifiable": None if summary.delay_identifiable is None else bool(summary.delay_identifiable[i]),
         "samples": int(runs.lengths[i]),
     }
 

@@ -251,7 +251,7 @@ def test_fit_json_document_and_report(campaign_folder, clean_campaign, tmp_path)
         assert record["converged"] is True
         assert list(record["params"]) == ["a1", "a2", "a3", "b1", "b2", "b3", "B"] == list(record["stderr"])
         assert record["tau"] is None and record["bic"] is None  # ARX has no delay, and no likelihood here
-        assert record["crossover_in_band"] is None  # the w' reading has no Nyquist limit
+        assert record["crossover_in_band"] is None and record["delay_identifiable"] is None  # ARX
         assert record["wc"] == pytest.approx(true_wc, rel=0.02)  # measured: within 0.9 %
         assert 99.9 < record["vaf"] <= 100 and 0.999 < record["r2"] <= 1
     # coefficients against a NumPy least-squares fit of the same file
@@ -315,6 +315,7 @@ def test_fit_output_error_crossover_model_recovers_analytic_truth(tmp_path):
         assert record["phase_margin_deg"] == pytest.approx(90 - np.degrees(record["wc"] * record["tau"]), abs=1e-3)
         assert record["tau_e"] == pytest.approx(record["tau"], rel=1e-4)
         assert record["crossover_in_band"] is True and record["wc"] < np.pi / dt  # below the Nyquist frequency
+        assert record["delay_identifiable"] is True  # 0.2 and 0.3 s in exact data
         assert 99.0 < record["vaf"] <= 100.0  # percent, as for ARX
     assert document["settings"]["starts"] == 2 and document["settings"]["model"] == "crossover"
     assert document["settings"]["noise_model"] == "arma:1,1"  # fit_oe's default, recorded
@@ -534,3 +535,26 @@ def test_coefficients_with_an_empty_field_are_refused():
     np.testing.assert_array_equal(parse_coefficients(" 1, 0.5 ;2", "--plant-den"), [1.0, 0.5, 2.0])
     with pytest.raises(UsageError, match="--plant-den '1,,0'"):
         parse_coefficients("1,,0", "--plant-den")  # not silently 1,0
+
+
+def test_statistics_leave_out_crossovers_above_the_nyquist_frequency():
+    # run 2's loop crosses over above pi/dt (in_band False): not in the means, nor in the test
+    from pvid_jax.cli import FitSummary, compare_crossover, condition_statistics
+
+    wc = np.array([2.0, 2.4, 44.0, 1.5, 1.7, 1.6])
+    conditions = ("3g",) * 3 + ("level",) * 3
+    n = wc.size
+    summary = FitSummary(
+        model="precision-k/s", method="oe", param_names=["tau"], params=np.zeros((n, 1)), stderr=np.zeros((n, 1)),
+        converged=np.ones(n, bool), tau=np.full(n, 0.2), wc=wc, phase_margin_deg=np.full(n, 40.0),
+        tau_e=np.full(n, 0.3), vaf=np.full(n, 90.0), r2=np.full(n, 0.9), whiteness_p=np.full(n, 0.5),
+        omega=np.ones(1), response=np.ones((n, 1)), prediction=np.zeros((n, 4)), prediction_label="",
+        in_band=wc < np.pi * 12)
+    statistics = condition_statistics(summary, conditions)
+    assert statistics["3g"]["wc_mean"] == pytest.approx(2.2) and statistics["3g"]["n_without_crossover"] == 1
+    assert statistics["3g"]["wc_std"] == pytest.approx(np.std([2.0, 2.4], ddof=1))
+    assert statistics["level"]["wc_mean"] == pytest.approx(1.6) and statistics["level"]["n_without_crossover"] == 0
+    comparison = compare_crossover(summary, conditions)
+    reference = scipy.stats.ranksums([2.0, 2.4], [1.5, 1.7, 1.6])
+    assert comparison["n"] == [2, 3] and comparison["dropped"] == 1
+    assert comparison["statistic"] == pytest.approx(reference.statistic)
