@@ -135,6 +135,10 @@ class ArxFit:
         condition_number: 2-norm condition number (largest/smallest singular value) of
             the observation matrix of the rows used (bias column included).
         n_rows: number of regression rows used.
+        rank: numerical rank of that observation matrix (singular values above
+            max(rows, columns)·eps of the largest). Below ``n_estimated`` the input does not
+            excite the structure: the coefficients are then the minimum-norm solution, not
+            determined by the data.
         residual_variance: mean square of the one-step prediction errors over the rows used
             (output units², the maximum-likelihood variance).
         log_likelihood: Gaussian log-likelihood of those errors at that variance,
@@ -158,6 +162,7 @@ class ArxFit:
     r2: np.ndarray
     condition_number: np.ndarray
     n_rows: np.ndarray
+    rank: np.ndarray
     residual_variance: np.ndarray
     log_likelihood: np.ndarray
     n_estimated: int
@@ -213,7 +218,7 @@ class ArxFit:
 
 def _fit_one(y, u, sample_mask, target_mask, *, n_a, n_b, integrator, b_scale, bias):
     """Least-squares ARX of one run: y, u, sample_mask, target_mask ``[samples]`` -> (theta,
-    r2, cond, rows, sum of squared errors).
+    r2, cond, rows, sum of squared errors, rank of the observation matrix).
 
     theta = [a free..., b..., B?]. A row n is used where the samples n-L..n are all real and
     target_mask[n]; the others are zeroed, which removes them from the normal equations and
@@ -246,7 +251,7 @@ def _fit_one(y, u, sample_mask, target_mask, *, n_a, n_b, integrator, b_scale, b
     residual = (target - prediction) * weight
     r2 = 1.0 - jnp.sum(residual**2) / jnp.sum((target * weight) ** 2)
     condition = singular[0] / singular[-1]
-    return theta, r2, condition, jnp.sum(valid), jnp.sum(residual**2)
+    return theta, r2, condition, jnp.sum(valid), jnp.sum(residual**2), jnp.sum(singular > cutoff)
 
 
 @functools.partial(jax.jit, static_argnames=("n_a", "n_b", "integrator", "b_scale", "bias"))
@@ -314,7 +319,7 @@ def fit_arx(runs: Runs, *, entry: int = 8, bias: bool = True, window: tuple[int,
     targets = samples[None, None, :] >= (first if starts is None else starts[None, :, None] + first)
     targets = np.broadcast_to(targets, masks.shape)
     with float64():
-        theta, r2, condition, n_rows, squares = on_padded_rows(
+        theta, r2, condition, n_rows, squares, rank = on_padded_rows(
             lambda y, u, m, t: _fit_batch(y, u, m, t, n_a=structure.n_a, n_b=structure.n_b, integrator=integrator,
                                           b_scale=runs.dt if structure.b_times_dt else 1.0, bias=bias),
             runs.output, runs.input, masks, targets)
@@ -326,7 +331,7 @@ def fit_arx(runs: Runs, *, entry: int = 8, bias: bool = True, window: tuple[int,
         condition = np.where(complete, condition, np.nan)
         squares = np.where(complete, squares, np.nan)
     else:
-        theta, r2, condition, n_rows, squares = (v[:, 0] for v in (theta, r2, condition, n_rows, squares))
+        theta, r2, condition, n_rows, squares, rank = (v[:, 0] for v in (theta, r2, condition, n_rows, squares, rank))
     if integrator:
         a = np.broadcast_to(np.asarray(structure.fixed_a), theta.shape[:-1] + (structure.n_a,)).copy()
         a = np.where(np.isnan(theta[..., :1]), np.nan, a)
@@ -338,7 +343,7 @@ def fit_arx(runs: Runs, *, entry: int = 8, bias: bool = True, window: tuple[int,
     log_likelihood = -0.5 * n_rows * (np.log(2.0 * np.pi * variance) + 1.0)
     return ArxFit(
         a=a, b=b, bias=bias_values, r2=r2, condition_number=condition, n_rows=n_rows,
-        residual_variance=variance, log_likelihood=log_likelihood, n_estimated=n_params,
+        rank=rank, residual_variance=variance, log_likelihood=log_likelihood, n_estimated=n_params,
         aic=-2.0 * log_likelihood + 2.0 * n_params, bic=-2.0 * log_likelihood + n_params * np.log(n_rows),
         fpe=variance * (1.0 + n_params / n_rows) / (1.0 - n_params / n_rows), first_row=first,
         entry=entry, dt=runs.dt, names=runs.names, conditions=runs.conditions,

@@ -273,8 +273,13 @@ def fit_arx_summary(runs, *, entry: int, plant=None, omega=CURVE_OMEGA) -> FitSu
     whiteness = np.full(runs.n_runs, np.nan)
     prediction = np.full(runs.output.shape, np.nan)
     wc, pm, tau_e = (np.full(runs.n_runs, np.nan) for _ in range(3))
-    converged = np.all(np.isfinite(params), axis=1) & np.isfinite(fit.r2)
-    messages = ["" if ok else "the least-squares solve gave non-finite coefficients" for ok in converged]
+    finite = np.all(np.isfinite(params), axis=1) & np.isfinite(fit.r2)
+    determined = fit.rank == fit.n_estimated
+    converged = finite & determined
+    messages = ["" if ok else "the least-squares solve gave non-finite coefficients" if not f else
+                f"the regression is rank deficient (rank {r} of {fit.n_estimated}, condition number {c:.3g}): "
+                "the input does not excite this structure, so its coefficients are not determined"
+                for ok, f, r, c in zip(converged, finite, fit.rank, fit.condition_number)]
     for i in range(runs.n_runs):
         model = fit.model_for(i)
         length = int(runs.lengths[i])

@@ -325,3 +325,19 @@ def test_bic_selects_the_simulated_structure(truth):
     gain = fits[truth].log_likelihood - true_log_likelihood
     assert np.all(gain > 0), gain
     assert np.all(gain < 0.5 * scipy.stats.chi2.ppf(1 - 1e-4, fits[truth].n_estimated + 1)), gain
+
+
+def test_rank_equals_numpy_matrix_rank_and_flags_an_input_that_does_not_excite():
+    # u alternating +-1 makes u_{n-1} = u_{n-3} = -u_{n-2}: entry 8's b columns are collinear
+    rng = np.random.default_rng(7)
+    u = np.where(np.arange(400) % 2 == 0, 1.0, -1.0)
+    y = simulate([0.5], [0.3], u, noise=0.01 * rng.standard_normal(400))
+    for signal, full in ((u, False), (rng.standard_normal(400), True)):
+        fit = fit_arx(one_run(y, signal), entry=8)
+        phi, _ = regressors(y, signal, 3, 3)
+        assert fit.rank[0] == np.linalg.matrix_rank(phi)
+        assert bool(fit.rank[0] == fit.n_estimated == 7) is full
+    from pvid_jax.cli import fit_arx_summary
+
+    summary = fit_arx_summary(one_run(y, u), entry=8)
+    assert not summary.converged[0] and "rank deficient (rank 5 of 7" in summary.messages[0]
