@@ -693,8 +693,9 @@ def reproduce(out: Path, *, seed: int = 0, with_oe: bool = False, progress: Prog
         try:
             oe_summary = fit_oe_summary(runs, model="precision-k/s", progress=progress, **_reproduce_oe_options(runs))
             summaries.append(oe_summary)
-        except Exception as error:  # the reproduce job must still deliver the seed's own analysis
-            progress(f"output-error fit failed, left out: {_one_line(error)}")
+        except Exception as error:  # the seed's own analysis is still written; the command then fails
+            results["oe_error"] = f"{type(error).__name__}: {_one_line(error)}"
+            progress(f"output-error fit failed, left out: {results['oe_error']}")
     else:
         progress("stage 4/6: output-error fit not available in this installation; skipped")
 
@@ -1081,6 +1082,10 @@ def reproduce_command(args) -> int:
     results = reproduce(Path(args.out), seed=args.seed, with_oe=args.oe, progress=Progress(not args.quiet))
     print(f"wrote {len(results['_figures'])} figures, index.html and results.json to {args.out} "
           f"in {time.perf_counter() - start:.1f} s")
+    if "oe_error" in results:
+        print(f"pvid reproduce: the output-error fit (--oe) failed and is not in the report: {results['oe_error']}",
+              file=sys.stderr)
+        return EXIT_UNCONVERGED
     return EXIT_OK
 
 

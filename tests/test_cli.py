@@ -558,3 +558,16 @@ def test_statistics_leave_out_crossovers_above_the_nyquist_frequency():
     reference = scipy.stats.ranksums([2.0, 2.4], [1.5, 1.7, 1.6])
     assert comparison["n"] == [2, 3] and comparison["dropped"] == 1
     assert comparison["statistic"] == pytest.approx(reference.statistic)
+
+
+def test_reproduce_with_a_failing_output_error_fit_writes_the_rest_and_fails(tmp_path, monkeypatch, capsys):
+    from pvid_jax import cli
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("simulated failure")
+
+    monkeypatch.setattr(cli, "fit_oe_summary", broken)
+    assert cli.main(["reproduce", "--out", str(tmp_path / "report"), "--oe", "--quiet"]) == 1
+    assert "the output-error fit (--oe) failed" in capsys.readouterr().err
+    results = json.loads((tmp_path / "report" / "results.json").read_text())
+    assert results["oe_error"] == "RuntimeError: simulated failure" and "table3" in results
