@@ -505,6 +505,8 @@ def condition_bode_figures(directory: Path, summaries: list[FitSummary], runs, *
     conditions = list(dict.fromkeys(runs.conditions))
     groups = [[s] for s in summaries] if figure_numbers else [summaries]
     for g, group in enumerate(groups):
+        reference = crossover_from if crossover_from in group else group[0]
+        statistics = condition_statistics(reference, runs.conditions)
         for k, condition in enumerate(conditions):
             rows = np.flatnonzero(labels == condition)
             bands = []
@@ -518,8 +520,7 @@ def condition_bode_figures(directory: Path, summaries: list[FitSummary], runs, *
             if truth_curve is not None:
                 curves.append(report.Curve("simulation truth (mean over runs)", truth_curve[0],
                                            np.mean(truth_curve[1][rows], axis=0), colour="0.35", style="--"))
-            reference = crossover_from if crossover_from in group else group[0]
-            stats = condition_statistics(reference, runs.conditions)[condition]
+            stats = statistics[condition]
             model = {"wc": stats["wc_mean"], "tau_e": stats["tau_e_mean"]}
             r2 = np.nanmean(reference.r2[rows])
             note = f"{_summary_label(reference)}: mean R² = {r2:.4f}"

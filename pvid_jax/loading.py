@@ -737,10 +737,12 @@ def _agree_on_dt(loaded, dt):
     if not loaded or dt is not None:
         return loaded, [], dt
     values = np.array([item[3] for item in loaded])
-    agree = np.abs(values[:, None] - values[None, :]) <= DT_AGREEMENT * values[None, :]
-    counts = agree.sum(axis=1)
+    # counts[i] = #{j: |v_i - v_j| <= tol·v_j}, i.e. v_j in [v_i/(1 + tol), v_i/(1 - tol)]: sorted, not N²
+    ordered = np.sort(values)
+    counts = (np.searchsorted(ordered, values / (1 - DT_AGREEMENT), side="right")
+              - np.searchsorted(ordered, values / (1 + DT_AGREEMENT), side="left"))
     reference = int(np.argmax(counts))  # first of the largest group
-    keep = agree[reference]
+    keep = np.abs(values[reference] - values) <= DT_AGREEMENT * values
     ref_name, ref_dt = loaded[reference][0], values[reference]
     problems = [SkippedFile(item[0], f"sample time {item[3]:.9g} s differs from {ref_dt:.9g} s of {ref_name} "
                                      f"(and {int(counts[reference]) - 1} other run(s)); all runs must share one "

@@ -661,3 +661,18 @@ def test_npz_columns_that_clash_with_a_variable_are_refused(tmp_path):
     with pytest.raises(DataError) as excinfo:
         load_runs(tmp_path / "a.npz", input="y", output="u", columns=["time", "u", "y"])
     assert message(excinfo).startswith("a.npz: columns= names ['time']")
+
+
+def test_a_run_at_another_sample_time_is_named_and_the_majority_kept(tmp_path):
+    for name in ("a.csv", "b.csv"):
+        write(tmp_path / name, csv_text(make_signals()))
+    fast = make_signals()
+    fast["time"] = np.arange(N) * DT / 2
+    write(tmp_path / "c_fast.csv", csv_text(fast))
+    with pytest.raises(DataError) as excinfo:
+        load_one(tmp_path)
+    assert message(excinfo).startswith(f"c_fast.csv: sample time {DT / 2:.9g} s differs from {DT:.9g} s of a.csv "
+                                       "(and 1 other run(s))")
+    with pytest.warns(SkippedFilesWarning):
+        runs = load_one(tmp_path, skip_bad=True)
+    assert runs.names == ("a.csv", "b.csv") and runs.dt == pytest.approx(DT)
