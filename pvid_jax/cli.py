@@ -77,21 +77,6 @@ def _option_names(text: str) -> str:
     return re.sub(r"\b(dt|columns|delimiter|manifest)=", r"--\1", text)
 
 
-def _oe_module():
-    """pvid_jax.oe when the output-error estimator is installed in this version, else None."""
-    try:
-        from pvid_jax import oe
-    except ImportError:
-        return None
-    return oe if hasattr(oe, "fit_oe") else None
-
-
-def _oe_model_names() -> tuple[str, ...]:
-    try:
-        from pvid_jax.models import MODEL_NAMES
-    except ImportError:
-        return ()
-    return tuple(MODEL_NAMES) if _oe_module() is not None else ()
 
 
 def parse_coefficients(text: str, option: str) -> np.ndarray:
@@ -315,10 +300,8 @@ def fit_oe_summary(runs, *, model: str, delay: str = "cubic", starts: int = 8, c
     Batches longer than ``chunk`` runs are fitted in groups of ``chunk`` runs (fit_oe's
     ``runs_per_call``: one compilation, the same results) with a progress line per group.
     """
-    oe = _oe_module()
-    if oe is None:
-        raise UsageError(f"--model {model!r} needs the output-error estimator (pvid_jax.oe), which this "
-                         f"installation lacks; use one of {', '.join(ARX_MODELS)}")
+    from pvid_jax.oe import fit_oe
+
     options = dict(model=model, delay=delay, starts=starts, closed_loop=closed_loop, noise_model=noise_model)
     if plant is not None:
         options["plant"] = plant
@@ -326,7 +309,7 @@ def fit_oe_summary(runs, *, model: str, delay: str = "cubic", starts: int = 8, c
     if n > chunk and progress is not None:
         options.update(runs_per_call=chunk, progress=lambda done, total: progress(
             f"output-error fit: {done} of {total} runs done"))
-    fit = oe.fit_oe(runs, **options)
+    fit = fit_oe(runs, **options)
     names = list(fit.params)
     crossover = fit.crossover()
     messages = ["" if ok else f"the solver did not converge (solver result: {result})"
@@ -417,7 +400,7 @@ def fourier_points(runs, *, max_frequency: float | None = None, frequencies=None
         omega=np.where(missing, np.nan, np.asarray(result.frequencies, float)),
         ratio=nan_where(result.ratio),
         output_coefficients=nan_where(result.output_coefficients),
-        forcing_coefficients=nan_where(getattr(result, "forcing_coefficients", None)),
+        forcing_coefficients=nan_where(result.forcing_coefficients),
     )
 
 
@@ -474,14 +457,10 @@ def compare_crossover(summary: FitSummary, conditions) -> dict | None:
     except ValueError:
         return None
     return {"test": result["test"], "conditions": list(result["conditions"]), "statistic": result["statistic"],
-            "p": result["p"], "n": list(result["n"]), "dropped": result.get("dropped", 0)}
+            "p": result["p"], "n": list(result["n"]), "dropped": result["dropped"]}
 
 
 # --------------------------------------------------------------------------- figures shared by both commands
-
-
-def _condition_colour(k):
-    return ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown")[k % 6]
 
 
 def _safe_name(text: str) -> str:
@@ -511,7 +490,7 @@ def condition_bode_figures(directory: Path, summaries: list[FitSummary], runs, *
             rows = np.flatnonzero(labels == condition)
             bands = []
             for s_index, s in enumerate(group):
-                colour = _condition_colour(k) if len(group) == 1 else _condition_colour(s_index)
+                colour = report.condition_colour(k if len(group) == 1 else s_index)
                 bands.append(report.Band(_summary_label(s), s.omega, s.response[rows], colour=colour))
             point_groups = []
             if points is not None:
@@ -670,7 +649,7 @@ def reproduce(out: Path, *, seed: int = 0, with_oe: bool = False, progress: Prog
     runs = synthetic.campaign(seed=seed)
     conditions = list(runs.conditions)
     truth_wc = np.array([t["wc"] for t in runs.truth])
-    truth_response = np.array([freqresp(*t["Yp"], CURVE_OMEGA, tau=t["params"]["tau"] if "params" in t else t["tau"])
+    truth_response = np.array([freqresp(*t["Yp"], CURVE_OMEGA, tau=t["tau"])
                                * freqresp(*t["Yc"], CURVE_OMEGA) for t in runs.truth])
 
     progress("stage 3/6: ARX least squares, entries 5 and 8, every run (Table 3)")
@@ -686,19 +665,16 @@ def reproduce(out: Path, *, seed: int = 0, with_oe: bool = False, progress: Prog
 
     summaries = [arx[5], arx[8]]
     oe_summary = None
-    oe = _oe_module() if with_oe else None
     if not with_oe:
         progress("stage 4/6: output-error fit skipped (pvid reproduce --oe runs it; about 30 s on two cores)")
-    elif oe is not None:
+    else:
         progress("stage 4/6: continuous-delay output-error fit (the seed's conclusion 4), every run")
         try:
-            oe_summary = fit_oe_summary(runs, model="precision-k/s", progress=progress, **_reproduce_oe_options(runs))
+            oe_summary = fit_oe_summary(runs, model="precision-k/s", progress=progress, **_reproduce_oe_options())
             summaries.append(oe_summary)
         except Exception as error:  # the seed's own analysis is still written; the command then fails
             results["oe_error"] = f"{type(error).__name__}: {_one_line(error)}"
             progress(f"output-error fit failed, left out: {results['oe_error']}")
-    else:
-        progress("stage 4/6: output-error fit not available in this installation; skipped")
 
     progress("stage 5/6: crossover per run (w′), per condition, Wilcoxon rank-sum; Fourier coefficients and rho^2")
     comparisons = {s.model: compare_crossover(s, conditions) for s in summaries}
@@ -802,7 +778,7 @@ def reproduce(out: Path, *, seed: int = 0, with_oe: bool = False, progress: Prog
     return results
 
 
-def _reproduce_oe_options(runs) -> dict:
+def _reproduce_oe_options() -> dict:
     """Options of the output-error fit in ``pvid reproduce``: fit_oe's default noise model, 4 starts."""
     return {"starts": 4, "noise_model": _parse_noise_model(None, "precision-k/s")}
 
@@ -861,9 +837,10 @@ def _parse_noise_model(text, model: str):
 def fit_command(args) -> int:
     from pvid_jax import __version__, report
     from pvid_jax.loading import load_runs_report
+    from pvid_jax.models import MODEL_NAMES
 
     model = args.model or _default_model(args)
-    known = list(ARX_MODELS) + list(_oe_model_names())
+    known = list(ARX_MODELS) + list(MODEL_NAMES)
     if model not in known:
         raise UsageError(f"--model {model!r} is unknown; choose one of: {', '.join(known)}")
     plant = parse_plant(args.plant_num, args.plant_den)
@@ -932,15 +909,13 @@ def fit_command(args) -> int:
 
 
 def _default_model(args) -> str:
-    if _oe_module() is None:
-        return "arx:8"
     return "precision" if args.plant_num is not None else "crossover-nm"
 
 
 def _run_document(summary: FitSummary, runs, i: int) -> dict:
     return {
         "file": runs.names[i], "condition": runs.conditions[i], "converged": bool(summary.converged[i]),
-        "message": summary.messages[i] if summary.messages else "",
+        "message": summary.messages[i],
         "params": dict(zip(summary.param_names, summary.params[i].tolist())),
         "stderr": dict(zip(summary.param_names, summary.stderr[i].tolist())),
         "tau": summary.tau[i], "wc": summary.wc[i], "phase_margin_deg": summary.phase_margin_deg[i],
@@ -995,7 +970,7 @@ def fit_report(directory: Path, summary: FitSummary, runs, document: dict, *, pl
                                   title=what, omega_range=omega_range)
     comparisons = {summary.model: document.get("comparison")}
     strip = [crossover_figure(directory, [summary], runs, comparisons, name="crossover_by_condition.png")]
-    output = document["settings"].get("output") or "output"
+    output = document["settings"]["output"]
     times = time_history_figures(directory, [summary], runs, range(runs.n_runs), prefix="time",
                                  ylabel=f"output {output} (data units)")
     sections = [report.Section("Summary", preformatted=_fit_summary_text(summary, runs, document["conditions"],

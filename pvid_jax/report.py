@@ -75,6 +75,13 @@ SEED_RESULTS = {
 
 # Fixed colours so a condition or a method looks the same in every figure.
 _CONDITION_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown")
+
+
+def condition_colour(k: int) -> str:
+    """The colour of condition (or series) k in every figure."""
+    return _CONDITION_COLOURS[k % len(_CONDITION_COLOURS)]
+
+
 _FIGSIZE_BODE = (7.0, 6.4)
 _DPI = 110
 
@@ -390,7 +397,7 @@ def crossover_strip_figure(
         ax.boxplot([d if d.size else [np.nan] for d in data], positions=positions, widths=0.5,
                    showfliers=False, medianprops=dict(color="black"))
         for k, (pos, d) in enumerate(zip(positions, data)):
-            colour = _CONDITION_COLOURS[k % len(_CONDITION_COLOURS)]
+            colour = condition_colour(k)
             ax.plot(pos + rng.uniform(-0.12, 0.12, d.size), d, "o", color=colour, ms=4, alpha=0.8,
                     label="per run" if k == 0 else None)
             if d.size:
