@@ -448,6 +448,9 @@ def _read_manifest(manifest_path: Path) -> list:
         condition = row[cond_col].strip() if cond_col < len(row) else ""
         if not file:
             raise DataError(f"{shown}: line {line_no} has no file name in column 'file'")
+        if not condition:
+            raise DataError(f"{shown}: line {line_no} gives '{file}' no condition in column 'condition'; "
+                            "name one: the manifest gives every run its condition")
         resolved = (manifest_path.parent / file).resolve()
         if resolved in seen:
             raise DataError(f"{shown}: '{file}' is listed twice (lines {seen[resolved]} and {line_no}); list each file once")

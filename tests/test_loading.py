@@ -314,6 +314,16 @@ def test_manifest_entry_without_file(tmp_path):
     assert text.startswith("ghost.csv:") and "does not exist" in text and "line 3" in text
 
 
+def test_manifest_line_without_a_condition_is_refused(tmp_path):
+    write(tmp_path / "one.csv", csv_text(make_signals()))
+    write(tmp_path / "two.csv", csv_text(make_signals()))
+    write(tmp_path / "runs.csv", "file,condition\none.csv,3g\ntwo.csv,\n")
+    with pytest.raises(DataError) as excinfo:
+        load_one(tmp_path)
+    assert message(excinfo).endswith("runs.csv: line 3 gives 'two.csv' no condition in column 'condition'; "
+                                     "name one: the manifest gives every run its condition")
+
+
 def test_manifest_needs_file_and_condition_columns(tmp_path):
     write(tmp_path / "one.csv", csv_text(make_signals()))
     write(tmp_path / "runs.csv", "name,label\none.csv,3g\n")
