@@ -447,15 +447,21 @@ def condition_statistics(summary: FitSummary, conditions) -> dict:
 
 
 def compare_crossover(summary: FitSummary, conditions) -> dict | None:
-    """Wilcoxon rank-sum of wc between the two conditions; None unless there are exactly two."""
+    """Wilcoxon rank-sum of wc between the two conditions; None unless there are exactly two.
+    Where the test cannot be made (a condition without a determined crossover), p is None and
+    ``reason`` says why."""
     from pvid_jax.analysis import compare_conditions
 
     if len(set(conditions)) != 2:
         return None
+    wc = summary.determined(summary.wc)
     try:
-        result = compare_conditions(summary.determined(summary.wc), conditions)
-    except ValueError:
-        return None
+        result = compare_conditions(wc, conditions)
+    except ValueError as error:
+        pair = list(dict.fromkeys(conditions))
+        labels = np.asarray(conditions, dtype=object)
+        return {"test": "wilcoxon rank-sum", "conditions": pair, "statistic": None, "p": None,
+                "n": [int(np.sum(np.isfinite(wc[labels == c]))) for c in pair], "reason": str(error)}
     return {"test": result["test"], "conditions": list(result["conditions"]), "statistic": result["statistic"],
             "p": result["p"], "n": list(result["n"]), "dropped": result["dropped"]}
 
@@ -708,7 +714,9 @@ def reproduce(out: Path, *, seed: int = 0, with_oe: bool = False, progress: Prog
     say(crossover_text)
     for s in summaries:
         comp = comparisons[s.model]
-        if comp:
+        if comp and comp["p"] is None:
+            say(f"{_summary_label(s)}: no Wilcoxon rank-sum test ({comp['reason']})")
+        elif comp:
             a, b = comp["conditions"]
             say(f"{_summary_label(s)}: mean wc {statistics[s.model][a]['wc_mean']:.3f} ({a}) vs "
                 f"{statistics[s.model][b]['wc_mean']:.3f} ({b}) rad/s, Wilcoxon rank-sum p = {comp['p']:.2g}")
@@ -944,8 +952,11 @@ def _fit_summary_text(summary: FitSummary, runs, statistics: dict, comparison: d
     lines += ["", report.format_table(header, rows, title="per condition (wc rad/s, PM deg, tau s)")]
     if comparison is not None:
         a, b = comparison["conditions"]
-        lines.append(f"Wilcoxon rank-sum on wc, {a} vs {b}: statistic {comparison['statistic']:.3f}, "
-                     f"p = {comparison['p']:.3g}")
+        if comparison["p"] is None:
+            lines.append(f"Wilcoxon rank-sum on wc, {a} vs {b}: not computed ({comparison['reason']})")
+        else:
+            lines.append(f"Wilcoxon rank-sum on wc, {a} vs {b}: statistic {comparison['statistic']:.3f}, "
+                         f"p = {comparison['p']:.3g}")
     return "\n".join(lines)
 
 

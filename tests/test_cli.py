@@ -558,6 +558,10 @@ def test_statistics_leave_out_crossovers_above_the_nyquist_frequency():
     reference = scipy.stats.ranksums([2.0, 2.4], [1.5, 1.7, 1.6])
     assert comparison["n"] == [2, 3] and comparison["dropped"] == 1
     assert comparison["statistic"] == pytest.approx(reference.statistic)
+    # a condition left with no determined crossover: no test, and the reason
+    summary.in_band = np.array([True, True, True, False, False, False])
+    comparison = compare_crossover(summary, conditions)
+    assert comparison["p"] is None and comparison["n"] == [3, 0] and "no finite values" in comparison["reason"]
 
 
 def test_reproduce_with_a_failing_output_error_fit_writes_the_rest_and_fails(tmp_path, monkeypatch, capsys):
