@@ -135,6 +135,9 @@ class ArxFit:
         condition_number: 2-norm condition number (largest/smallest singular value) of
             the observation matrix of the rows used (bias column included).
         n_rows: number of regression rows used.
+        stderr: ``[..., coefficients]`` standard errors of the free a's, the b's (as Table 1
+            writes them) and B, in that order: the diagonal of s²·(XᵀX)⁻¹, s² the squared
+            errors over n_rows less the coefficients (white equation errors assumed).
         rank: numerical rank of that observation matrix (singular values above
             max(rows, columns)·eps of the largest). Below ``n_estimated`` the input does not
             excite the structure: the coefficients are then the minimum-norm solution, not
@@ -162,6 +165,7 @@ class ArxFit:
     r2: np.ndarray
     condition_number: np.ndarray
     n_rows: np.ndarray
+    stderr: np.ndarray
     rank: np.ndarray
     residual_variance: np.ndarray
     log_likelihood: np.ndarray
@@ -218,7 +222,7 @@ class ArxFit:
 
 def _fit_one(y, u, sample_mask, target_mask, *, n_a, n_b, integrator, b_scale, bias):
     """Least-squares ARX of one run: y, u, sample_mask, target_mask ``[samples]`` -> (theta,
-    r2, cond, rows, sum of squared errors, rank of the observation matrix).
+    r2, cond, rows, sum of squared errors, rank of the observation matrix, diag of (XᵀX)⁺).
 
     theta = [a free..., b..., B?]. A row n is used where the samples n-L..n are all real and
     target_mask[n]; the others are zeroed, which removes them from the normal equations and
@@ -251,7 +255,9 @@ def _fit_one(y, u, sample_mask, target_mask, *, n_a, n_b, integrator, b_scale, b
     residual = (target - prediction) * weight
     r2 = 1.0 - jnp.sum(residual**2) / jnp.sum((target * weight) ** 2)
     condition = singular[0] / singular[-1]
-    return theta, r2, condition, jnp.sum(valid), jnp.sum(residual**2), jnp.sum(singular > cutoff)
+    # diag (XᵀX)⁺ from the SVD: the coefficients' variances per unit error variance
+    unit_variance = jnp.sum(right_t**2 * jnp.where(singular > cutoff, 1.0 / safe**2, 0.0)[:, None], axis=0)
+    return theta, r2, condition, jnp.sum(valid), jnp.sum(residual**2), jnp.sum(singular > cutoff), unit_variance
 
 
 @functools.partial(jax.jit, static_argnames=("n_a", "n_b", "integrator", "b_scale", "bias"))
@@ -319,7 +325,7 @@ def fit_arx(runs: Runs, *, entry: int = 8, bias: bool = True, window: tuple[int,
     targets = samples[None, None, :] >= (first if starts is None else starts[None, :, None] + first)
     targets = np.broadcast_to(targets, masks.shape)
     with float64():
-        theta, r2, condition, n_rows, squares, rank = on_padded_rows(
+        theta, r2, condition, n_rows, squares, rank, unit_variance = on_padded_rows(
             lambda y, u, m, t: _fit_batch(y, u, m, t, n_a=structure.n_a, n_b=structure.n_b, integrator=integrator,
                                           b_scale=runs.dt if structure.b_times_dt else 1.0, bias=bias),
             runs.output, runs.input, masks, targets)
@@ -331,7 +337,8 @@ def fit_arx(runs: Runs, *, entry: int = 8, bias: bool = True, window: tuple[int,
         condition = np.where(complete, condition, np.nan)
         squares = np.where(complete, squares, np.nan)
     else:
-        theta, r2, condition, n_rows, squares, rank = (v[:, 0] for v in (theta, r2, condition, n_rows, squares, rank))
+        theta, r2, condition, n_rows, squares, rank, unit_variance = (
+            v[:, 0] for v in (theta, r2, condition, n_rows, squares, rank, unit_variance))
     if integrator:
         a = np.broadcast_to(np.asarray(structure.fixed_a), theta.shape[:-1] + (structure.n_a,)).copy()
         a = np.where(np.isnan(theta[..., :1]), np.nan, a)
@@ -340,10 +347,12 @@ def fit_arx(runs: Runs, *, entry: int = 8, bias: bool = True, window: tuple[int,
     b = theta[..., n_free_a:n_free_a + structure.n_b]
     bias_values = theta[..., -1] if bias else np.where(np.isnan(theta[..., 0]), np.nan, 0.0)
     variance = squares / n_rows
+    with np.errstate(invalid="ignore", divide="ignore"):
+        stderr = np.sqrt(unit_variance * (squares / np.maximum(n_rows - n_params, 1))[..., None])
     log_likelihood = -0.5 * n_rows * (np.log(2.0 * np.pi * variance) + 1.0)
     return ArxFit(
         a=a, b=b, bias=bias_values, r2=r2, condition_number=condition, n_rows=n_rows,
-        rank=rank, residual_variance=variance, log_likelihood=log_likelihood, n_estimated=n_params,
+        stderr=stderr, rank=rank, residual_variance=variance, log_likelihood=log_likelihood, n_estimated=n_params,
         aic=-2.0 * log_likelihood + 2.0 * n_params, bic=-2.0 * log_likelihood + n_params * np.log(n_rows),
         fpe=variance * (1.0 + n_params / n_rows) / (1.0 - n_params / n_rows), first_row=first,
         entry=entry, dt=runs.dt, names=runs.names, conditions=runs.conditions,

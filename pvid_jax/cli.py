@@ -213,33 +213,6 @@ def arx_one_step_prediction(a, b_z, bias, u, y) -> np.ndarray:
     return prediction
 
 
-def _arx_standard_errors(runs, fit, index: int, structure) -> tuple[np.ndarray, float]:
-    """Standard errors of one run's ARX coefficients, sigma^2 (X^T X)^-1, and the VAF (%).
-
-    The regression is rebuilt from the rows whose samples are all real; sigma^2 is the
-    residual variance with the degrees of freedom removed. Order: free a's, b's, B.
-    """
-    length = int(runs.lengths[index])
-    y, u = runs.output[index, :length], runs.input[index, :length]
-    integrator = structure.fixed_a is not None
-    lag = max(structure.n_a, structure.n_b)
-    scale = runs.dt if structure.b_times_dt else 1.0
-    columns = [y[lag - i:length - i] for i in range(1, structure.n_a + 1) if not integrator]
-    columns += [scale * u[lag - i:length - i] for i in range(1, structure.n_b + 1)]
-    columns.append(np.ones(length - lag))  # fit_arx_summary always fits the bias B
-    regressors = np.stack(columns, axis=1)
-    model = fit.model_for(index)
-    prediction = arx_one_step_prediction(model.a, model.b, model.bias, u, y)[lag:]
-    residual = y[lag:] - prediction
-    dof = max(regressors.shape[0] - regressors.shape[1], 1)
-    sigma2 = float(residual @ residual) / dof
-    with np.errstate(all="ignore"):
-        covariance = sigma2 * np.linalg.pinv(regressors.T @ regressors)
-    stderr = np.sqrt(np.clip(np.diag(covariance), 0.0, None))
-    vaf = 100.0 * (1.0 - np.var(residual) / np.var(y[lag:]))
-    return stderr, vaf
-
-
 def fit_arx_summary(runs, *, entry: int, plant=None, omega=CURVE_OMEGA) -> FitSummary:
     """ARX (Table 1 ``entry``, with bias) on every run, read through w', as a :class:`FitSummary`."""
     from pvid_jax._uncertainty import WHITENESS_LAGS, ljung_box
@@ -253,7 +226,7 @@ def fit_arx_summary(runs, *, entry: int, plant=None, omega=CURVE_OMEGA) -> FitSu
     names = ([] if integrator else [f"a{i}" for i in range(1, structure.n_a + 1)])
     names += [f"b{i}" for i in range(1, structure.n_b + 1)] + ["B"]
     params = np.concatenate([fit.a if not integrator else np.zeros((runs.n_runs, 0)), fit.b, fit.bias[:, None]], axis=1)
-    stderr = np.full_like(params, np.nan)
+    stderr = np.full_like(params, np.nan)  # where converged: the fit's (free a's, b's, B: as params)
     vaf = np.full(runs.n_runs, np.nan)
     whiteness = np.full(runs.n_runs, np.nan)
     prediction = np.full(runs.output.shape, np.nan)
@@ -271,7 +244,10 @@ def fit_arx_summary(runs, *, entry: int, plant=None, omega=CURVE_OMEGA) -> FitSu
         prediction[i, :length] = arx_one_step_prediction(model.a, model.b, model.bias,
                                                          runs.input[i, :length], runs.output[i, :length])
         if converged[i]:
-            stderr[i], vaf[i] = _arx_standard_errors(runs, fit, i, structure)
+            stderr[i] = fit.stderr[i]
+            lag = max(structure.n_a, structure.n_b)
+            vaf[i] = 100.0 * (1.0 - np.var(runs.output[i, lag:length] - prediction[i, lag:length])
+                              / np.var(runs.output[i, lag:length]))
             error = (runs.output[i, :length] - prediction[i, :length])[runs.mask[i, :length]]
             whiteness[i] = ljung_box(error[np.isfinite(error)], lags=WHITENESS_LAGS,
                                       fitted=0 if integrator else structure.n_a)
@@ -460,7 +436,7 @@ def compare_crossover(summary: FitSummary, conditions) -> dict | None:
     except ValueError as error:
         pair = list(dict.fromkeys(conditions))
         labels = np.asarray(conditions, dtype=object)
-        return {"test": "wilcoxon rank-sum", "conditions": pair, "statistic": None, "p": None,
+        return {"test": "wilcoxon-rank-sum", "conditions": pair, "statistic": None, "p": None,
                 "n": [int(np.sum(np.isfinite(wc[labels == c]))) for c in pair], "reason": str(error)}
     return {"test": result["test"], "conditions": list(result["conditions"]), "statistic": result["statistic"],
             "p": result["p"], "n": list(result["n"]), "dropped": result["dropped"]}

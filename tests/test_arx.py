@@ -114,6 +114,9 @@ def test_entry2_lstsq_on_differences():
     np.testing.assert_allclose([fit.b[0, 0], fit.bias[0]], theta, rtol=1e-10)
     prediction = y[:-1] + phi @ theta
     np.testing.assert_allclose(fit.r2[0], 1 - np.sum((y[1:] - prediction) ** 2) / np.sum(y[1:] ** 2), rtol=1e-12)
+    # standard errors of K (1/s) and B: s² (XᵀX)⁻¹ of the same regression
+    covariance = np.sum((y[1:] - prediction) ** 2) / (399 - 2) * np.linalg.inv(phi.T @ phi)
+    np.testing.assert_allclose(fit.stderr[0], np.sqrt(np.diag(covariance)), rtol=1e-9)
 
 
 def batch(lengths=(600, 600, 600)):
@@ -125,7 +128,7 @@ def batch(lengths=(600, 600, 600)):
     return stack_runs(signals, dt=DT, names=names, conditions=("3g",) * len(lengths))
 
 
-FIELDS = ("a", "b", "bias", "r2", "condition_number", "residual_variance", "bic")
+FIELDS = ("a", "b", "bias", "r2", "condition_number", "residual_variance", "bic", "stderr")
 
 
 def test_batched_equals_loop_over_runs():
@@ -295,6 +298,8 @@ def test_information_criteria_equal_numpy_and_scipy_oracles():
     np.testing.assert_allclose(fit.aic[0], -2 * log_likelihood + 2 * d, rtol=1e-10)
     np.testing.assert_allclose(fit.bic[0], -2 * log_likelihood + d * np.log(n), rtol=1e-10)
     np.testing.assert_allclose(fit.fpe[0], variance * (n + d) / (n - d), rtol=1e-10)
+    covariance = np.sum(errors**2) / (n - d) * np.linalg.inv(phi.T @ phi)
+    np.testing.assert_allclose(fit.stderr[0], np.sqrt(np.diag(covariance)), rtol=1e-9)
     # the default rows start at the entry's own lag
     assert fit_arx(one_run(y, u), entry=5).n_rows[0] == 598
     with pytest.raises(ValueError, match="first_row.*entry 8's lag 3"):
