@@ -777,7 +777,7 @@ def _fit_settings(args, plant) -> dict:
         "model": args.model, "delay": args.delay, "plant": None if plant is None else
         {"num": plant[0].tolist(), "den": plant[1].tolist()}, "closed_loop": args.closed_loop,
         "starts": args.starts, "allow_unconverged": args.allow_unconverged, "skip_bad": args.skip_bad,
-        "json": args.json, "report": args.report,
+        "json": args.json, "report": args.report, "time_histories": args.time_histories,
     }
 
 
@@ -875,7 +875,8 @@ def fit_command(args) -> int:
         report.write_json_atomic(args.json, document)
         progress(f"wrote {args.json}") if long_batch else None
     if args.report:
-        fit_report(Path(args.report), summary, runs, document, plant=plant, progress=progress if long_batch else None)
+        fit_report(Path(args.report), summary, runs, document, plant=plant, progress=progress if long_batch else None,
+                   time_histories=args.time_histories)
         print(f"report: {Path(args.report) / 'index.html'}")
     if summary.in_band is not None and not summary.in_band.all():
         names = ", ".join(runs.names[i] for i in np.flatnonzero(~summary.in_band))
@@ -936,8 +937,15 @@ def _fit_summary_text(summary: FitSummary, runs, statistics: dict, comparison: d
     return "\n".join(lines)
 
 
-def fit_report(directory: Path, summary: FitSummary, runs, document: dict, *, plant=None, progress=None):
-    """The --report folder: Bode per condition, crossover strip plot, time histories, table, JSON."""
+TIME_HISTORIES = 100
+"""``pvid fit --report`` draws the time histories of at most this many runs by default (about
+0.3 s each); the report says how many it drew."""
+
+
+def fit_report(directory: Path, summary: FitSummary, runs, document: dict, *, plant=None, progress=None,
+               time_histories: int | None = TIME_HISTORIES):
+    """The --report folder: Bode per condition, crossover strip plot, time histories (of the first
+    ``time_histories`` runs; None: all), table, JSON."""
     from pvid_jax import report
 
     directory.mkdir(parents=True, exist_ok=True)
@@ -958,8 +966,12 @@ def fit_report(directory: Path, summary: FitSummary, runs, document: dict, *, pl
     comparisons = {summary.model: document.get("comparison")}
     strip = [crossover_figure(directory, [summary], runs, comparisons, name="crossover_by_condition.png")]
     output = document["settings"]["output"]
-    times = time_history_figures(directory, [summary], runs, range(runs.n_runs), prefix="time",
+    drawn = runs.n_runs if time_histories is None else min(time_histories, runs.n_runs)
+    times = time_history_figures(directory, [summary], runs, range(drawn), prefix="time",
                                  ylabel=f"output {output} (data units)")
+    times_text = "" if drawn == runs.n_runs else (
+        f"The first {drawn} of {runs.n_runs} runs (pvid fit --time-histories N or all draws more); every run's "
+        "values are in the summary above and in results.json.")
     sections = [report.Section("Summary", preformatted=_fit_summary_text(summary, runs, document["conditions"],
                                                                           document.get("comparison")))]
     if summary.coefficients is not None:
@@ -982,11 +994,23 @@ def fit_report(directory: Path, summary: FitSummary, runs, document: dict, *, pl
             ["file", "reason"], [[s["file"], s["reason"]] for s in document["skipped"]])]))
     sections += [report.Section("Bode plots per condition", figures=bode),
                  report.Section("Crossover frequency by condition", figures=strip),
-                 report.Section("Time histories", figures=times)]
+                 report.Section("Time histories", text=times_text, figures=times)]
     report.write_html_report(directory, title=f"pvid fit: {summary.model}", sections=sections, results=document)
 
 
 # --------------------------------------------------------------------------- argument parsing and main
+
+
+def _time_histories(text: str) -> int | None:
+    if text.strip().lower() == "all":
+        return None
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: give a number of runs (0 or more) or 'all'")
+    return value
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -1033,6 +1057,9 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--starts", type=int, default=8, metavar="N", help="starting delays per run (default 8)")
     fit.add_argument("--json", metavar="FILE", help="write the results as JSON (atomically)")
     fit.add_argument("--report", metavar="DIR", help="write index.html, figures and results.json into DIR")
+    fit.add_argument("--time-histories", type=_time_histories, default=TIME_HISTORIES, metavar="N",
+                     help=f"with --report, draw the time histories of the first N runs (default {TIME_HISTORIES}; "
+                          "'all' for every run)")
     fit.add_argument("--allow-unconverged", action="store_true", help="exit 0 even when a run did not converge")
     fit.add_argument("--skip-bad", action="store_true", help="skip bad files (each is listed) instead of stopping")
     fit.add_argument("--quiet", action="store_true", help="no progress lines")

@@ -300,10 +300,12 @@ def test_fit_output_error_crossover_model_recovers_analytic_truth(tmp_path):
                    fmt="%.12g")
     json_path = tmp_path / "oe.json"
     result = pvid("fit", tmp_path / "a.csv", tmp_path / "b.csv", "--input", "e", "--output", "y",
-                  "--model", "crossover", "--starts", "2", "--json", json_path, "--report", tmp_path / "report")
+                  "--model", "crossover", "--starts", "2", "--json", json_path, "--report", tmp_path / "report",
+                  "--time-histories", "1")
     assert result.returncode == 0, result.stderr
-    # each run's time history, measured against the fit's simulated output
-    assert sorted(p.name for p in (tmp_path / "report").glob("time_*.png")) == ["time_001_a.png", "time_002_b.png"]
+    # the first run's time history, measured against the fit's simulated output, and the report says so
+    assert sorted(p.name for p in (tmp_path / "report").glob("time_*.png")) == ["time_001_a.png"]
+    assert "The first 1 of 2 runs" in (tmp_path / "report" / "index.html").read_text()
     document = json.loads(json_path.read_text())
     for record in document["runs"]:
         wc, tau = truth[record["file"]]
@@ -575,3 +577,15 @@ def test_reproduce_with_a_failing_output_error_fit_writes_the_rest_and_fails(tmp
     assert "the output-error fit (--oe) failed" in capsys.readouterr().err
     results = json.loads((tmp_path / "report" / "results.json").read_text())
     assert results["oe_error"] == "RuntimeError: simulated failure" and "table3" in results
+
+
+def test_time_histories_option_takes_a_count_or_all():
+    from pvid_jax.cli import build_parser
+
+    parse = lambda value: build_parser().parse_args(["fit", "x.csv", "--input", "e", "--output", "y",
+                                                     "--time-histories", value]).time_histories
+    assert parse("all") is None and parse("0") == 0 and parse("250") == 250
+    with pytest.raises(SystemExit) as excinfo:
+        with contextlib.redirect_stderr(io.StringIO()):
+            parse("-3")
+    assert excinfo.value.code == 2
