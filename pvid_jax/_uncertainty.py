@@ -71,6 +71,12 @@ def cramer_rao(jacobian, residual, *, n_linear: int = 0):
     return variance * np.linalg.pinv(information, hermitian=True), variance
 
 
+def profiled_log_likelihood(variance, n):
+    """-n/2 · (log(2π V) + 1): the Gaussian log-likelihood of n errors whose variance is at
+    its maximum-likelihood value V (their mean square)."""
+    return -0.5 * n * (np.log(2.0 * np.pi * variance) + 1.0)
+
+
 def gaussian_log_likelihood(residual, n_used, scale) -> float:
     """Log-likelihood of Gaussian prediction errors, each channel's variance profiled out:
     Σ_c -n_c/2 · (log(2π V_c) + 1), V_c = Σ_t e_ct² / n_c. residual ``[channels, samples]``
@@ -79,7 +85,13 @@ def gaussian_log_likelihood(residual, n_used, scale) -> float:
     samples compare, whatever their model."""
     r = np.asarray(residual, float)
     variance = np.sum(r**2, axis=-1) * np.asarray(scale, float) ** 2 / n_used
-    return float(np.sum(-0.5 * n_used * (np.log(2.0 * np.pi * variance) + 1.0)))
+    return float(np.sum(profiled_log_likelihood(variance, n_used)))
+
+
+def information_criteria(log_likelihood, n_estimated, n_residuals):
+    """(AIC, BIC): -2 log L + 2k (Akaike) and -2 log L + k log N (Schwarz)."""
+    return (-2.0 * log_likelihood + 2.0 * n_estimated,
+            -2.0 * log_likelihood + n_estimated * np.log(n_residuals))
 
 
 def default_lags(n_samples: int) -> int:

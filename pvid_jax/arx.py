@@ -25,6 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pvid_jax._numerics import float64, on_padded_rows
+from pvid_jax._uncertainty import information_criteria, profiled_log_likelihood
 from pvid_jax.runs import DataError, Runs
 from pvid_jax.sampled import table1, w_prime
 
@@ -349,11 +350,12 @@ def fit_arx(runs: Runs, *, entry: int = 8, bias: bool = True, window: tuple[int,
     variance = squares / n_rows
     with np.errstate(invalid="ignore", divide="ignore"):
         stderr = np.sqrt(unit_variance * (squares / np.maximum(n_rows - n_params, 1))[..., None])
-    log_likelihood = -0.5 * n_rows * (np.log(2.0 * np.pi * variance) + 1.0)
+    log_likelihood = profiled_log_likelihood(variance, n_rows)
+    aic, bic = information_criteria(log_likelihood, n_params, n_rows)
     return ArxFit(
         a=a, b=b, bias=bias_values, r2=r2, condition_number=condition, n_rows=n_rows,
         stderr=stderr, rank=rank, residual_variance=variance, log_likelihood=log_likelihood, n_estimated=n_params,
-        aic=-2.0 * log_likelihood + 2.0 * n_params, bic=-2.0 * log_likelihood + n_params * np.log(n_rows),
+        aic=aic, bic=bic,
         fpe=variance * (1.0 + n_params / n_rows) / (1.0 - n_params / n_rows), first_row=first,
         entry=entry, dt=runs.dt, names=runs.names, conditions=runs.conditions,
         window_start=starts, window_length=None if window is None else length,

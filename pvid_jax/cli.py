@@ -77,8 +77,6 @@ def _option_names(text: str) -> str:
     return re.sub(r"\b(dt|columns|delimiter|manifest)=", r"--\1", text)
 
 
-
-
 def parse_coefficients(text: str, option: str) -> np.ndarray:
     """'1,0.5,2' -> array; a clear UsageError naming the option otherwise."""
     try:
@@ -232,12 +230,19 @@ def fit_arx_summary(runs, *, entry: int, plant=None, omega=CURVE_OMEGA) -> FitSu
     prediction = np.full(runs.output.shape, np.nan)
     wc, pm, tau_e = (np.full(runs.n_runs, np.nan) for _ in range(3))
     finite = np.all(np.isfinite(params), axis=1) & np.isfinite(fit.r2)
-    determined = fit.rank == fit.n_estimated
-    converged = finite & determined
-    messages = ["" if ok else "the least-squares solve gave non-finite coefficients" if not f else
-                f"the regression is rank deficient (rank {r} of {fit.n_estimated}, condition number {c:.3g}): "
-                "the input does not excite this structure, so its coefficients are not determined"
-                for ok, f, r, c in zip(converged, finite, fit.rank, fit.condition_number)]
+    full_rank = fit.rank == fit.n_estimated
+    converged = finite & full_rank
+    messages = []
+    for f, full, rank, condition in zip(finite, full_rank, fit.rank, fit.condition_number):
+        if not f:
+            messages.append("the least-squares solve gave non-finite coefficients")
+        elif not full:
+            messages.append(f"the regression is rank deficient (rank {rank} of {fit.n_estimated}, condition number "
+                            f"{condition:.3g}): the input does not excite this structure, so its coefficients are "
+                            "not determined")
+        else:
+            messages.append("")
+    lag = max(structure.n_a, structure.n_b)
     for i in range(runs.n_runs):
         model = fit.model_for(i)
         length = int(runs.lengths[i])
@@ -245,7 +250,6 @@ def fit_arx_summary(runs, *, entry: int, plant=None, omega=CURVE_OMEGA) -> FitSu
                                                          runs.input[i, :length], runs.output[i, :length])
         if converged[i]:
             stderr[i] = fit.stderr[i]
-            lag = max(structure.n_a, structure.n_b)
             vaf[i] = 100.0 * (1.0 - np.var(runs.output[i, lag:length] - prediction[i, lag:length])
                               / np.var(runs.output[i, lag:length]))
             error = (runs.output[i, :length] - prediction[i, :length])[runs.mask[i, :length]]

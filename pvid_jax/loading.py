@@ -706,14 +706,14 @@ def _sample_time(table: _Table, time_index, dt):
         off = t - dt * np.arange(len(t))
         spread = float(np.max(off) - np.min(off))
         allowed = q + 1e-3 * dt
-        # rounding moves a step by less than q; a lost or repeated sample moves it by dt
-        step_off = np.abs(np.diff(t) - dt)
-        slip = int(np.argmax(step_off)) + 1
-        if spread <= allowed and step_off[slip - 1] >= q * (1 - 1e-6):
-            raise DataError(f"{name}: the time column '{column}' steps by {t[slip] - t[slip - 1]:.9g} s into "
-                            f"{table.where(slip)}, which its rounding to {decimals} decimal(s) cannot explain "
-                            f"with dt={dt:.9g} s: a sample is missing or repeated there")
         if spread <= allowed:
+            # rounding moves a step by less than q; a lost or repeated sample moves it by dt
+            step_off = np.abs(np.diff(t) - dt)
+            slip = int(np.argmax(step_off)) + 1
+            if step_off[slip - 1] >= q * (1 - 1e-6):
+                raise DataError(f"{name}: the time column '{column}' steps by {t[slip] - t[slip - 1]:.9g} s into "
+                                f"{table.where(slip)}, which its rounding to {decimals} decimal(s) cannot explain "
+                                f"with dt={dt:.9g} s: a sample is missing or repeated there")
             return dt
         worst = int(np.argmax(np.abs(off - np.median(off))))
         raise DataError(f"{name}: the time column '{column}' does not follow k*dt with dt={dt:.9g} s even "

@@ -1896,6 +1896,7 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
         identifiable = np.zeros(n_runs, bool)
     n_states = beta.shape[1] - channels
     n_estimated = z_best.shape[1] + n_linear
+    aic, bic = _uncertainty.information_criteria(log_likelihood, n_estimated, channels * n_used)
     past_end = np.arange(n_samples)[None, None, :] >= runs.lengths[:, None, None]
     simulated = np.where(past_end, np.nan, data["y"] - simulation_error)
     return OEFit(
@@ -1907,9 +1908,7 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
         stderr={n: sd[:, j] for j, n in enumerate(model.param_names)},
         stderr_cramer_rao={n: sd_cr[:, j] for j, n in enumerate(model.param_names)},
         covariance=cov, covariance_cramer_rao=cov_cr, correlation=corr, delay_identifiable=identifiable,
-        log_likelihood=log_likelihood, n_estimated=int(n_estimated),
-        aic=-2.0 * log_likelihood + 2.0 * n_estimated,
-        bic=-2.0 * log_likelihood + n_estimated * np.log(channels * n_used),
+        log_likelihood=log_likelihood, n_estimated=int(n_estimated), aic=aic, bic=bic,
         x0=beta[:, :n_states], bias=beta[:, n_states:],
         noise_C=C_D[0], noise_D=C_D[1], names=runs.names, conditions=runs.conditions, settings=settings,
     )
