@@ -34,6 +34,9 @@ EXIT_BAD_INPUT = 2
 
 #: ARX model names: the seed's Table 1 structures fitted by least squares.
 ARX_MODELS = tuple(f"arx:{n}" for n in range(1, 9))
+#: The first regression row of the ARX ``bic`` reported: Table 1's largest lag, so that
+#: every entry's criterion is over the same rows.
+ARX_COMMON_ROW = 3
 #: Frequency grid (rad/s) of the Bode curves and of the crossover search with a plant.
 CURVE_OMEGA = np.geomspace(0.05, 20.0, 300)
 #: Runs fitted per output-error chunk (a progress line per chunk on long batches).
@@ -156,7 +159,9 @@ class FitSummary:
         messages: ``[runs]`` why a run did not converge ("" when it did).
         coefficients: for ARX, {"a", "b", "bias"} arrays for the Table 3-style table.
         bic: ``[runs]`` OEFit.bic, to compare noise models and structures fitted to the same
-            files (None for ARX).
+            files; for ARX ArxFit.bic of the entry fitted from row 3 (Table 1's largest lag),
+            so that entries compare with each other (not with output-error fits, whose
+            likelihood is of other errors).
         in_band: ``[runs]`` OEFit.crossover()["in_band"]: a crossover below the Nyquist
             frequency (None for ARX, whose w' reading has no such limit). The statistics by
             condition, the Wilcoxon test and the crossover figure leave the others out.
@@ -220,6 +225,8 @@ def fit_arx_summary(runs, *, entry: int, plant=None, omega=CURVE_OMEGA) -> FitSu
 
     structure = table1(entry)
     fit = fit_arx(runs, entry=entry)
+    bic = fit.bic if max(structure.n_a, structure.n_b) == ARX_COMMON_ROW else fit_arx(
+        runs, entry=entry, first_row=ARX_COMMON_ROW).bic
     integrator = structure.fixed_a is not None
     names = ([] if integrator else [f"a{i}" for i in range(1, structure.n_a + 1)])
     names += [f"b{i}" for i in range(1, structure.n_b + 1)] + ["B"]
@@ -266,7 +273,7 @@ def fit_arx_summary(runs, *, entry: int, plant=None, omega=CURVE_OMEGA) -> FitSu
         converged=converged, tau=np.full(runs.n_runs, np.nan), wc=wc, phase_margin_deg=pm, tau_e=tau_e,
         vaf=vaf, r2=np.asarray(fit.r2, float), whiteness_p=whiteness, omega=np.asarray(omega), response=response,
         prediction=prediction, prediction_label=f"ARX entry {entry}, one-step prediction",
-        messages=messages, coefficients={"a": fit.a, "b": fit.b, "bias": fit.bias},
+        messages=messages, coefficients={"a": fit.a, "b": fit.b, "bias": fit.bias}, bic=np.asarray(bic, float),
     )
 
 

@@ -250,7 +250,7 @@ def test_fit_json_document_and_report(campaign_folder, clean_campaign, tmp_path)
         assert 0.0 <= record["whiteness_p"] <= 1.0
         assert record["converged"] is True
         assert list(record["params"]) == ["a1", "a2", "a3", "b1", "b2", "b3", "B"] == list(record["stderr"])
-        assert record["tau"] is None and record["bic"] is None  # ARX has no delay, and no likelihood here
+        assert record["tau"] is None  # ARX has no delay
         assert record["crossover_in_band"] is None and record["delay_identifiable"] is None  # ARX
         assert record["wc"] == pytest.approx(true_wc, rel=0.02)  # measured: within 0.9 %
         assert 99.9 < record["vaf"] <= 100 and 0.999 < record["r2"] <= 1
@@ -259,6 +259,12 @@ def test_fit_json_document_and_report(campaign_folder, clean_campaign, tmp_path)
     a, b, bias = arx_least_squares(data[:, 1], data[:, 2], 3, 3)
     params = document["runs"][0]["params"]
     np.testing.assert_allclose([params[k] for k in ("a1", "a2", "a3", "b1", "b2", "b3")], [*a, *b], rtol=1e-6)
+    # its BIC from the NumPy residuals: -2 log L + k log n, the Gaussian likelihood at the ML variance
+    u, y = data[:, 1], data[:, 2]
+    residual = y[3:] - sum(a[i] * y[2 - i:-1 - i] + b[i] * u[2 - i:-1 - i] for i in range(3)) - bias
+    rows = residual.size
+    bic = rows * (np.log(2 * np.pi * np.mean(residual ** 2)) + 1) + 7 * np.log(rows)
+    assert document["runs"][0]["bic"] == pytest.approx(bic, rel=1e-6)
     wc = np.array([r["wc"] for r in document["runs"]])
     labels = np.array(runs.conditions)
     for condition, stats in document["conditions"].items():
