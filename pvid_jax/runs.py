@@ -22,7 +22,8 @@ class Runs:
         names: one name per run (the file name for loaded data).
         conditions: one condition label per run ("" when there is none).
         mask: ``[runs, samples]`` bool, True on real samples. Shorter runs are padded
-            at the end with their last value and masked out; nothing is cut.
+            at the end with their last value and masked out; nothing is cut. Each run's
+            real samples are a prefix (True then False), and must be finite.
         forcing: the forcing function (command or disturbance), ``[runs, samples]``, or None.
         truth: for simulated data, one dict of known true values per run; otherwise None.
     """
@@ -57,6 +58,17 @@ class Runs:
             raise DataError(f"{u.shape[0]} runs but {len(names)} names and {len(conditions)} conditions")
         if self.truth is not None and len(self.truth) != u.shape[0]:
             raise DataError(f"{u.shape[0]} runs but {len(self.truth)} truth records")
+        lengths = mask.sum(axis=1)
+        for r in np.flatnonzero(np.any(mask != (np.arange(mask.shape[1]) < lengths[:, None]), axis=1)):
+            raise DataError(f"run {names[r]!r}: the mask must be True on the run's first samples and False after "
+                            f"(padding at the end), but sample {int(np.argmin(mask[r]))} is masked out before a "
+                            "real one; cut a run into runs instead of masking inside it")
+        for column, values in (("input", u), ("output", y), ("forcing", forcing)):
+            bad = np.zeros(mask.shape, bool) if values is None else mask & ~np.isfinite(values)
+            for r in np.flatnonzero(bad.any(axis=1)):
+                k = int(np.argmax(bad[r]))
+                raise DataError(f"run {names[r]!r}: column {column!r} is {float(values[r, k])!r} at sample {k} "
+                                f"(t = {k * float(self.dt):.6g} s), a real sample; every real sample must be finite")
         for name, value in (("input", u), ("output", y), ("mask", mask), ("forcing", forcing)):
             object.__setattr__(self, name, value)
         object.__setattr__(self, "dt", float(self.dt))

@@ -7,7 +7,7 @@ import pytest
 import scipy.io
 
 from pvid_jax.loading import MIN_SAMPLES, SkippedFile, SkippedFilesWarning, load_runs, load_runs_report
-from pvid_jax.runs import DataError
+from pvid_jax.runs import DataError, Runs
 
 DT = 0.02  # s
 N = 64
@@ -686,3 +686,23 @@ def test_a_run_at_another_sample_time_is_named_and_the_majority_kept(tmp_path):
     with pytest.warns(SkippedFilesWarning):
         runs = load_one(tmp_path, skip_bad=True)
     assert runs.names == ("a.csv", "b.csv") and runs.dt == pytest.approx(DT)
+
+
+def test_runs_refuse_a_mask_with_a_hole_and_a_non_finite_real_sample():
+    # Every method reads a run's real samples as its first `lengths` samples: a mask with a hole
+    # let the Fourier fit read masked-out junk (-0.4 dB for 6.0), and one NaN real sample made
+    # its coefficients NaN without a word.
+    u = np.sin(np.arange(50) * 0.1)[None].repeat(2, 0)
+    base = dict(input=u, output=2 * u, dt=0.1, names=("a", "b"), conditions=("", ""))
+    holed = np.ones(u.shape, bool)
+    holed[1, 10] = False
+    with pytest.raises(DataError, match="run 'b': the mask .* sample 10 is masked out before a real one"):
+        Runs(mask=holed, **base)
+    output = 2 * u
+    output[0, 7] = np.inf
+    with pytest.raises(DataError, match=r"run 'a': column 'output' is inf at sample 7 \(t = 0\.7 s\)"):
+        Runs(**{**base, "output": output})
+    padded = np.arange(50)[None].repeat(2, 0) < np.array([[50], [40]])
+    padding = u.copy()
+    padding[1, 45] = np.nan  # past run b's end: padding, not data
+    assert Runs(mask=padded, **{**base, "input": padding}).lengths.tolist() == [50, 40]
