@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pvid_jax.analysis import _unwrapped_phase
 from pvid_jax.runs import Runs
 from pvid_jax.signals import whole_cycle_segment
 
@@ -43,7 +44,8 @@ class FourierResult:
         input_coefficients, output_coefficients: complex C(j omega) of Eqs. (3)-(4), signal units.
         ratio: C_output / C_input, complex, ``[runs, freqs]``.
         magnitude_db: 20 log10 |ratio|, dB.
-        phase_deg: angle of ratio in deg, unwrapped along frequency within each run.
+        phase_deg: angle of ratio in deg, unwrapped in ascending frequency within each run,
+            the lowest frequency's in (-270, 90] (as :mod:`pvid_jax.analysis` reads phases).
         forcing_coefficients: complex C of the forcing function, or None when runs have none.
         segment_samples: samples used per run and frequency (the whole-cycle segment), int.
         cycles: whole cycles of omega in that segment, int.
@@ -75,8 +77,9 @@ def fourier_coefficients(runs: Runs, *, frequencies, method: str = "least-square
         :class:`FourierResult` with ``[runs, freqs]`` arrays.
 
     Raises:
-        ValueError: a bad shape, a frequency that is not positive or not below Nyquist, or a
-            frequency of which not one whole cycle fits in a run (names run and frequency).
+        ValueError: a bad shape, a frequency that is not positive or not below Nyquist, a
+            frequency of which not one whole cycle fits in a run, or two frequencies of a run
+            closer than half a cycle over it (names run and frequencies).
     """
     if method not in _METHODS:
         raise ValueError(f"unknown method {method!r}; use one of {_METHODS}")
@@ -100,12 +103,13 @@ def fourier_coefficients(runs: Runs, *, frequencies, method: str = "least-square
                     f"run {runs.names[r]!r}: frequency {w:.6g} rad/s does not complete one cycle in "
                     f"the run's {lengths[r]} samples ({lengths[r] * runs.dt:.6g} s)"
                 )
+        _check_separation(omega[r], lengths[r] * runs.dt, runs.names[r])
 
     signals = [runs.input, runs.output] + ([runs.forcing] if runs.forcing is not None else [])
     coefficients = np.full((len(signals),) + omega.shape, np.nan + 0j)
     for r in range(runs.n_runs):
         stacked = np.stack([s[r] for s in signals], axis=-1)  # [samples, signals]
-        coefficients[:, r] = _run_coefficients(stacked, omega[r], segments[r], runs.dt, method).T
+        coefficients[:, r] = _run_coefficients(stacked, omega[r], segments[r], runs.dt, method, runs.names[r]).T
 
     c_in, c_out = coefficients[0], coefficients[1]
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -117,7 +121,7 @@ def fourier_coefficients(runs: Runs, *, frequencies, method: str = "least-square
         output_coefficients=c_out,
         ratio=ratio,
         magnitude_db=magnitude_db,
-        phase_deg=_unwrapped_phase_deg(ratio),
+        phase_deg=np.degrees(_unwrapped_phase(ratio, omega)),
         forcing_coefficients=coefficients[2] if runs.forcing is not None else None,
         segment_samples=segments,
         cycles=cycles,
@@ -145,7 +149,21 @@ def _frequency_table(frequencies, n_runs) -> np.ndarray:
     raise ValueError(f"frequencies must be [freqs] or [{n_runs} runs, freqs] in rad/s, got shape {omega.shape}")
 
 
-def _run_coefficients(x, omega, segments, dt, method) -> np.ndarray:
+def _check_separation(omega, duration, name):
+    """Refuse two of a run's frequencies closer than half a cycle over its ``duration`` (s):
+    neither the joint fit nor the plain sum can tell their coefficients apart."""
+    present = np.sort(omega[np.isfinite(omega)])
+    gaps = np.diff(present)
+    if gaps.size and np.min(gaps) * duration < np.pi:
+        k = int(np.argmin(gaps))
+        raise ValueError(
+            f"run {name!r}: frequencies {present[k]:.6g} and {present[k + 1]:.6g} rad/s are closer than half a "
+            f"cycle over the run's {duration:.6g} s (they must differ by at least {np.pi / duration:.3g} rad/s): "
+            "their coefficients cannot be told apart; give each sine once"
+        )
+
+
+def _run_coefficients(x, omega, segments, dt, method, name) -> np.ndarray:
     """Coefficients of one run: x ``[samples, signals]`` -> ``[freqs, signals]`` complex."""
     present = np.flatnonzero(~np.isnan(omega))
     out = np.full((omega.size, x.shape[1]), np.nan + 0j)
@@ -160,17 +178,14 @@ def _run_coefficients(x, omega, segments, dt, method) -> np.ndarray:
         design = np.concatenate(
             [np.ones((m, 1)), np.cos(np.outer(t, w)), np.sin(np.outer(t, w))], axis=1
         )
-        solution = np.linalg.lstsq(design, x[:m], rcond=None)[0]
+        solution, _, rank, _ = np.linalg.lstsq(design, x[:m], rcond=None)
+        if rank < design.shape[1]:
+            raise ValueError(
+                f"run {name!r}: the joint fit at {omega[i]:.6g} rad/s has {design.shape[1]} regressors (the mean and "
+                f"{len(w)} sines) on {m} samples of rank {rank}: the frequencies are not resolved; give fewer "
+                "frequencies or a longer run"
+            )
         k = 1 + int(np.flatnonzero(present == i)[0])
         cos_amp, sin_amp = solution[k], solution[k + len(w)]
         out[i] = (cos_amp - 1j * sin_amp) / 2
     return out
-
-
-def _unwrapped_phase_deg(ratio) -> np.ndarray:
-    """Angle in deg, unwrapped along frequency over each run's present (finite) entries."""
-    phase = np.full(ratio.shape, np.nan)
-    for r in range(ratio.shape[0]):
-        ok = np.isfinite(ratio[r])
-        phase[r, ok] = np.degrees(np.unwrap(np.angle(ratio[r, ok])))
-    return phase

@@ -182,3 +182,34 @@ def test_bad_frequencies_raise():
         fourier_coefficients(runs, frequencies=np.ones((2, 4)))
     with pytest.raises(ValueError, match="unknown method"):
         fourier_coefficients(runs, frequencies=[1.0], method="fft")
+
+
+@pytest.mark.parametrize("lag, order", [
+    (lambda w: np.pi / 2 + 0.3 * w, [3, 0, 1, 2]),   # 1/s e^{-0.3 s}: -90 - 17.2 w deg
+    (lambda w: np.pi + 0.1 * w, [0, 1, 2, 3]),       # 1/s² e^{-0.1 s}: -180 - 5.7 w deg
+])
+def test_phase_is_continuous_in_frequency_whatever_the_order_given(lag, order):
+    # A unit-gain output lagging the input by lag(w) rad: the phase must be -lag(w) in deg,
+    # unwrapped in ascending frequency and on analysis' branch (the lowest in (-270, 90]),
+    # whatever order the frequencies are passed in. Before: unwrapped in the order given
+    # (267.5 instead of -92.5 deg), and a type-2 loop read 360 deg off (179.2 for -180.8).
+    t = np.arange(1024) * DT
+    omega = 2 * np.pi * np.array([2, 13, 19, 77]) / (1024 * DT)
+    amplitudes, phases = np.array([1.0, 0.5, 0.3, 0.1]), np.array([0.3, 1.0, 2.0, -1.0])
+    u = _sines(t, amplitudes, omega, phases)
+    y = _sines(t, amplitudes, omega, phases - lag(omega))
+    order = np.array(order)
+    result = fourier_coefficients(_one_run(u, y), frequencies=omega[order])
+    np.testing.assert_allclose(result.phase_deg[0], -np.degrees(lag(omega[order])), atol=1e-6)
+
+
+@pytest.mark.parametrize("separation", [0.0, 1e-5])
+def test_frequencies_closer_than_half_a_cycle_are_refused(separation):
+    # Two copies of a sine split its coefficient between them (0.25 and 0.25 for 0.5), and a
+    # near-copy corrupted the joint fit (12.9 dB for 6.0 with 1 % noise); refused, naming both.
+    t = np.arange(1024) * DT
+    omega = 2 * np.pi * np.array([3, 11]) / (1024 * DT)
+    u = _sines(t, np.ones(2), omega, np.zeros(2))
+    twice = np.array([omega[0], omega[0] * (1 + separation), omega[1]])
+    with pytest.raises(ValueError, match=r"run 'run': frequencies 0\.2\d+ and 0\.2\d+ rad/s are closer than half"):
+        fourier_coefficients(_one_run(u, 2 * u), frequencies=twice)
