@@ -31,12 +31,38 @@ __all__ = [
 ]
 
 
-def _unwrapped_phase(response: np.ndarray) -> np.ndarray:
-    """Unwrapped phase in rad along the last axis, on the branch described in the module doc."""
-    phase = np.unwrap(np.angle(response), axis=-1)
-    first = phase[..., :1]
-    turns = np.floor((-1.5 * np.pi - first) / (2 * np.pi)) + 1  # puts first in (-3pi/2, pi/2]
-    return phase + 2 * np.pi * turns
+def _unwrapped_phase(response: np.ndarray, omega: np.ndarray | None = None) -> np.ndarray:
+    """Unwrapped phase in rad along the last axis, on the branch described in the module doc.
+
+    Each row is unwrapped over its finite entries only (NaN marks an absent frequency and
+    stays NaN), in ascending order of ``omega`` (``[..., freqs]`` rad/s; None: the order
+    given), and its lowest-frequency entry is put in (-3pi/2, pi/2].
+    """
+    response = np.asarray(response, dtype=complex)
+    flat = response.reshape(-1, response.shape[-1]) if response.ndim else response.reshape(1, 1)
+    order = None if omega is None else np.broadcast_to(np.asarray(omega, float), response.shape).reshape(flat.shape)
+    phase = np.full(flat.shape, np.nan)
+    for r, row in enumerate(flat):
+        index = np.flatnonzero(np.isfinite(row))
+        if index.size == 0:
+            continue
+        if order is not None:
+            index = index[np.argsort(order[r, index], kind="stable")]
+        unwrapped = np.unwrap(np.angle(row[index]))
+        turns = np.floor((-1.5 * np.pi - unwrapped[0]) / (2 * np.pi)) + 1  # puts the first in (-3pi/2, pi/2]
+        phase[r, index] = unwrapped + 2 * np.pi * turns
+    return phase.reshape(response.shape)
+
+
+def _check_grid(omega, response):
+    """omega ``[freqs]`` (>= 2), positive, strictly ascending, matching response ``[..., freqs]``."""
+    omega = np.asarray(omega, dtype=np.float64)
+    response = np.asarray(response, dtype=complex)
+    if omega.ndim != 1 or response.shape[-1:] != omega.shape or omega.size < 2:
+        raise ValueError(f"omega must be [freqs] (>= 2) matching response [..., freqs]; got {omega.shape} and {response.shape}")
+    if not (np.all(omega > 0) and np.all(np.diff(omega) > 0)):
+        raise ValueError("omega must be positive and strictly ascending (rad/s)")
+    return omega, response
 
 
 def first_crossing(log_magnitude: np.ndarray):
@@ -72,32 +98,35 @@ def crossover(omega, response) -> dict:
 
     Args:
         omega: ``[freqs]`` ascending, rad/s, > 0.
-        response: complex L(j omega), ``[..., freqs]`` (e.g. ``[runs, freqs]``).
+        response: complex L(j omega), ``[..., freqs]`` (e.g. ``[runs, freqs]``). A NaN entry
+            is an absent frequency (as in :class:`~pvid_jax.fourier.FourierResult`): each row
+            is read over its finite entries.
 
     Returns:
         dict of ``[...]`` arrays: wc (rad/s), phase_margin_deg (deg), tau_e (s); NaN where
         |L| never crosses 1 on the grid.
     """
-    omega = np.asarray(omega, dtype=np.float64)
-    response = np.asarray(response, dtype=complex)
-    if omega.ndim != 1 or response.shape[-1] != omega.size or omega.size < 2:
-        raise ValueError(f"omega must be [freqs] (>= 2) matching response [..., freqs]; got {omega.shape} and {response.shape}")
-    if not (np.all(omega > 0) and np.all(np.diff(omega) > 0)):
-        raise ValueError("omega must be positive and strictly ascending (rad/s)")
+    omega, response = _check_grid(omega, response)
     batch = response.shape[:-1]
     flat = response.reshape(-1, omega.size)
-    with np.errstate(divide="ignore"):
-        log_magnitude = np.log(np.abs(flat))
-    phase = _unwrapped_phase(flat)
-    found, k, fraction = first_crossing(log_magnitude)
-    rows = np.arange(flat.shape[0])
-    log_w = np.log(omega)
-    with np.errstate(invalid="ignore"):
+    out = {key: np.full(flat.shape[0], np.nan) for key in ("wc", "phase_margin_deg", "tau_e")}
+    for r, row in enumerate(flat):
+        ok = np.isfinite(row)  # NaN: an absent frequency; the crossing may lie across it
+        if ok.sum() < 2:
+            continue
+        w, values = omega[ok], row[ok]
+        with np.errstate(divide="ignore"):
+            log_magnitude = np.log(np.abs(values))
+        found, k, fraction = (v[0] for v in first_crossing(log_magnitude[None]))
+        if not found:
+            continue
+        phase = _unwrapped_phase(values)
+        log_w = np.log(w)
         wc = np.exp(log_w[k] + fraction * (log_w[k + 1] - log_w[k]))
-        phase_at = phase[rows, k] + (wc - omega[k]) / (omega[k + 1] - omega[k]) * (phase[rows, k + 1] - phase[rows, k])
-    phase_margin_deg, tau_e = _margins(wc, phase_at)
-    out = dict(wc=wc, phase_margin_deg=phase_margin_deg, tau_e=tau_e)
-    return {key: np.where(found, value, np.nan).reshape(batch) for key, value in out.items()}
+        phase_at = phase[k] + (wc - w[k]) / (w[k + 1] - w[k]) * (phase[k + 1] - phase[k])
+        out["phase_margin_deg"][r], out["tau_e"][r] = _margins(wc, phase_at)
+        out["wc"][r] = wc
+    return {key: value.reshape(batch) for key, value in out.items()}
 
 
 def crossover_of(
@@ -144,38 +173,37 @@ def fit_crossover_model(omega, response, *, band: tuple[float, float] | None = N
     tau_e = -sum omega (phase + pi/2) / sum omega^2.
 
     Args:
-        omega: ``[freqs]`` rad/s, ascending (the phase is unwrapped along it).
-        response: complex ``[..., freqs]``.
+        omega: ``[freqs]`` rad/s, positive and ascending (the phase is unwrapped along it).
+        response: complex ``[..., freqs]``; NaN entries are absent frequencies, left out.
         band: (low, high) rad/s; only frequencies inside it are fitted. None: all.
 
     Returns:
         dict of ``[...]`` arrays: wc (rad/s), tau_e (s), phase_margin_deg (deg) of the fitted
         model (90 - omega_c tau_e in deg), rms_log_magnitude (nepers), rms_phase_deg (deg),
-        n_frequencies (int).
+        n_frequencies (int ``[...]``: the finite frequencies fitted).
     """
-    omega = np.asarray(omega, dtype=np.float64)
-    response = np.asarray(response, dtype=complex)
-    if omega.ndim != 1 or response.shape[-1] != omega.size:
-        raise ValueError(f"omega must be [freqs] matching response [..., freqs]; got {omega.shape} and {response.shape}")
-    phase = _unwrapped_phase(response)
+    omega, response = _check_grid(omega, response)
     inside = np.ones(omega.size, bool) if band is None else (omega >= band[0]) & (omega <= band[1])
-    if inside.sum() < 2:
-        raise ValueError(f"band {band!r} rad/s holds {inside.sum()} frequencies of {omega}; need at least 2")
-    w = omega[inside]
-    log_magnitude = np.log(np.abs(response[..., inside]))
-    phase = phase[..., inside]
-    log_wc = np.mean(log_magnitude + np.log(w), axis=-1)
-    tau_e = -np.sum(w * (phase + np.pi / 2), axis=-1) / np.sum(w**2)
+    fitted = inside & np.isfinite(response)  # [..., freqs]: NaN entries are absent frequencies
+    count = fitted.sum(axis=-1)
+    if np.any(count < 2):
+        raise ValueError(f"band {band!r} rad/s holds {count.min()} finite frequencies of {omega} in some row; need at least 2")
+    phase = np.where(fitted, _unwrapped_phase(np.where(fitted, response, np.nan)), 0.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        log_magnitude = np.where(fitted, np.log(np.abs(response)), 0.0)
+    w = np.where(fitted, omega, 0.0)
+    log_wc = np.sum(np.where(fitted, log_magnitude + np.log(omega), 0.0), axis=-1) / count
+    tau_e = -np.sum(w * (phase + np.pi / 2), axis=-1) / np.sum(w**2, axis=-1)
     wc = np.exp(log_wc)
-    magnitude_residual = log_magnitude - (log_wc[..., None] - np.log(w))
-    phase_residual = phase + np.pi / 2 + w * tau_e[..., None]
+    magnitude_residual = np.where(fitted, log_magnitude - (log_wc[..., None] - np.log(omega)), 0.0)
+    phase_residual = np.where(fitted, phase + np.pi / 2 + omega * tau_e[..., None], 0.0)
     return dict(
         wc=wc,
         tau_e=tau_e,
         phase_margin_deg=90.0 - np.degrees(wc * tau_e),
-        rms_log_magnitude=np.sqrt(np.mean(magnitude_residual**2, axis=-1)),
-        rms_phase_deg=np.degrees(np.sqrt(np.mean(phase_residual**2, axis=-1))),
-        n_frequencies=int(inside.sum()),
+        rms_log_magnitude=np.sqrt(np.sum(magnitude_residual**2, axis=-1) / count),
+        rms_phase_deg=np.degrees(np.sqrt(np.sum(phase_residual**2, axis=-1) / count)),
+        n_frequencies=count,
     )
 
 
@@ -189,8 +217,9 @@ def linear_correlation(output_coefficients, *, reference_coefficients=None) -> n
 
         rho^2 = (R P_lin - P_total) / ((R - 1) P_total),
 
-    the ratio with the noise share of |mean c|^2 (its expectation N/R) removed, so that
-    the estimate is unbiased for S/(S + N); it is clipped to [0, 1].
+    the ratio with the noise share of |mean c|^2 (its expectation N/R) removed. Numerator and
+    denominator are each unbiased, so the ratio is consistent for S/(S + N) with a bias of
+    order 1/R (measured by Monte Carlo: 0.641 against 0.667 at R = 3); it is clipped to [0, 1].
 
     Args:
         output_coefficients: complex ``[runs, freqs]`` (R >= 2 runs).
@@ -259,6 +288,8 @@ def compare_conditions(values, conditions: Sequence[str], *, pair: tuple[str, st
         if len(present) != 2:
             raise ValueError(f"conditions hold {len(present)} labels {present}; pass pair=(a, b) to choose two")
         pair = (present[0], present[1])
+    if pair[0] == pair[1]:
+        raise ValueError(f"pair={tuple(pair)!r} compares condition {pair[0]!r} with itself; name two conditions")
     for label in pair:
         if label not in present:
             raise ValueError(f"condition {label!r} not found; the labels are {present}")

@@ -77,6 +77,35 @@ def test_batched_crossover_equals_loop_and_nan_without_crossing():
     assert np.isnan(together["wc"][2, 0]) and np.isnan(together["tau_e"][2, 0])
 
 
+def test_an_absent_frequency_is_left_out_not_carried_along():
+    # NaN marks an absent frequency (FourierResult). Before, the unwrapped phase carried it to
+    # every later entry (PM and tau_e NaN while wc was reported) and a crossing across it was
+    # missed; now each row is read over its finite entries, as the same grid without them.
+    omega = np.geomspace(0.3, 10, 15)
+    response = freqresp(NUM, DEN, omega, tau=0.15)
+    k = int(np.argmax(np.abs(response) < 1))  # the first entry past the crossing
+    for gap in (0, 3, k, k - 1):
+        holed = response.copy()
+        holed[gap] = np.nan
+        kept = np.arange(omega.size) != gap
+        expected = crossover(omega[kept], response[kept])
+        result = crossover(omega, holed)
+        for key in expected:
+            np.testing.assert_allclose(result[key], expected[key], rtol=1e-14)
+            assert np.isfinite(result[key])
+        fitted = fit_crossover_model(omega, holed, band=(0.5, 5.0))
+        alone = fit_crossover_model(omega[kept], response[kept], band=(0.5, 5.0))
+        for key in ("wc", "tau_e", "rms_log_magnitude", "rms_phase_deg", "n_frequencies"):
+            np.testing.assert_allclose(fitted[key], alone[key], rtol=1e-12)
+
+
+def test_fit_crossover_model_refuses_an_unordered_grid():
+    # Shuffled, it returned tau_e -0.24 s for 0.3 s (the phase unwrapped out of order).
+    omega = np.geomspace(0.5, 8, 12)
+    with pytest.raises(ValueError, match="ascending"):
+        fit_crossover_model(omega[::-1], crossover_model(1.7, 0.3)(omega[::-1]))
+
+
 def test_fit_crossover_model_is_exact_on_the_model():
     omega = np.geomspace(0.5, 8, 12)
     result = fit_crossover_model(omega, crossover_model(1.7, 0.21)(omega))
@@ -172,3 +201,5 @@ def test_compare_conditions_needs_two_labels():
         compare_conditions([1, 2, 3], ["a", "b", "c"])
     result = compare_conditions([1, 2, 3, 4], ["a", "b", "c", "b"], pair=("b", "a"))
     assert result["conditions"] == ("b", "a") and result["n"] == (2, 1)
+    with pytest.raises(ValueError, match="'b' with itself"):
+        compare_conditions([1, 2, 3, 4], ["a", "b", "c", "b"], pair=("b", "b"))
