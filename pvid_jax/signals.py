@@ -179,6 +179,11 @@ def sum_of_sines(
     order = np.argsort(whole, kind="stable")
     whole = whole[order]
     omega = 2 * np.pi * whole / duration
+    repeated = np.flatnonzero(np.diff(whole) == 0)
+    if repeated.size:
+        k = int(repeated[0])
+        raise ValueError(f"frequency {omega[k]:.6g} rad/s ({whole[k]} cycles) is given twice; each sine must have "
+                         "its own frequency")
     if not (allow_multiples or np.array_equal(np.sort(whole), _TABLE2_CYCLES)):
         _check_no_multiples(whole, omega)
     nyquist = np.pi / dt
@@ -231,13 +236,12 @@ def _whole_cycles(duration, cycles, frequencies) -> np.ndarray:
 
 
 def _check_no_multiples(whole: np.ndarray, omega: np.ndarray) -> None:
-    # whole is ascending, so only a later count can be a multiple of an earlier one.
+    # whole is ascending without repeats, so only a later count can be a multiple of an earlier one.
     for i in range(len(whole)):
         for j in range(i + 1, len(whole)):
             if whole[j] % whole[i] == 0:
-                what = "equals" if whole[j] == whole[i] else f"is {whole[j] // whole[i]} times"
                 raise ValueError(
-                    f"frequency {omega[j]:.6g} rad/s ({whole[j]} cycles) {what} frequency "
+                    f"frequency {omega[j]:.6g} rad/s ({whole[j]} cycles) is {whole[j] // whole[i]} times frequency "
                     f"{omega[i]:.6g} rad/s ({whole[i]} cycles); no frequency may be an integral "
                     f"multiple of another (pass allow_multiples=True to accept it)"
                 )
@@ -257,8 +261,8 @@ def _amplitudes(amplitudes, omega, order) -> np.ndarray:
     if isinstance(amplitudes, tuple) and amplitudes and isinstance(amplitudes[0], str):
         return _filter_shape(amplitudes, omega)
     amps = np.atleast_1d(np.asarray(amplitudes, dtype=np.float64))
-    if amps.shape != (n,) or not np.all(np.isfinite(amps)) or np.any(amps < 0):
-        raise ValueError(f"amplitudes must be {n} finite non-negative numbers, got {amplitudes!r}")
+    if amps.shape != (n,) or not np.all(np.isfinite(amps)) or np.any(amps < 0) or not np.any(amps > 0):
+        raise ValueError(f"amplitudes must be {n} finite non-negative numbers, not all zero, got {amplitudes!r}")
     return amps[order]
 
 
@@ -385,10 +389,13 @@ def detect_frequencies(
         :class:`DetectedSines`, ascending in frequency (rad/s).
     """
     x = np.asarray(x, dtype=np.float64)
-    if x.ndim != 1 or x.size < 8 or not np.all(np.isfinite(x)):
-        raise ValueError(f"x must be one finite record [samples] with >= 8 samples, got shape {x.shape}")
+    if x.ndim != 1 or x.size < 8:
+        raise ValueError(f"x must be one record [samples] with >= 8 samples, got shape {x.shape}")
     if not (np.isfinite(dt) and dt > 0):
         raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+    if not np.all(np.isfinite(x)):
+        k = int(np.argmin(np.isfinite(x)))
+        raise ValueError(f"x must be finite, but sample {k} (t = {k * dt:.6g} s) is {float(x[k])!r}")
     n_samples = x.size
     n_fft = 8 * n_samples
     power = np.abs(np.fft.rfft((x - x.mean()) * np.hanning(n_samples), n_fft)) ** 2

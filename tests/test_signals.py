@@ -70,11 +70,19 @@ def test_integral_multiple_raises_naming_both():
         message = str(info.value)
         assert f"{w[2]:.6g} rad/s (21 cycles) is 7 times" in message
         assert f"{w[0]:.6g} rad/s (3 cycles)" in message
-    with pytest.raises(ValueError, match=r"\(5 cycles\) equals"):
+    with pytest.raises(ValueError, match=r"\(5 cycles\) is given twice"):
         sum_of_sines(duration, DT, cycles=[5, 5], amplitudes=[1, 1])
     # Accepted on request, and Table 2 (6 = 3*2, 38 = 2*19, ...) always, to reproduce the seed.
     assert sum_of_sines(duration, DT, cycles=[3, 7, 21], amplitudes=[1, 1, 1], allow_multiples=True).cycles.tolist() == [3, 7, 21]
     assert sum_of_sines(duration, DT, cycles=TABLE2[:, 1]).cycles.tolist() == TABLE2[:, 1].astype(int).tolist()
+
+
+def test_a_repeated_sine_or_no_power_is_refused():
+    # [3, 3] cycles reported rms 1.0 for an actual 1.414; all-zero amplitudes gave NaN amplitudes.
+    with pytest.raises(ValueError, match=r"\(3 cycles\) is given twice"):
+        sum_of_sines(10.0, 0.1, cycles=[3, 3], amplitudes=[1, 1], allow_multiples=True)
+    with pytest.raises(ValueError, match="not all zero"):
+        sum_of_sines(10.0, 0.1, cycles=[3, 7], amplitudes=[0, 0], rms=1.0)
 
 
 def test_nyquist_and_options_raise():
@@ -227,3 +235,7 @@ def test_detect_rejects_bad_input():
         detect_frequencies(np.ones(100), DT)
     with pytest.raises(ValueError, match=re.escape("[samples]")):
         detect_frequencies(np.ones((2, 100)), DT)
+    x = np.sin(np.arange(1026) * DT)
+    x[400] = np.nan
+    with pytest.raises(ValueError, match=r"sample 400 \(t = 33\.3333 s\) is nan"):
+        detect_frequencies(x, DT)
