@@ -23,7 +23,8 @@ class Runs:
         conditions: one condition label per run ("" when there is none).
         mask: ``[runs, samples]`` bool, True on real samples. Shorter runs are padded
             at the end with their last value and masked out; nothing is cut. Each run's
-            real samples are a prefix (True then False), and must be finite.
+            real samples are a prefix (True then False), and must be finite. Whatever the
+            masked-out samples held (NaN, say), they become the run's last real value.
         forcing: the forcing function (command or disturbance), ``[runs, samples]``, or None.
         truth: for simulated data, one dict of known true values per run; otherwise None.
     """
@@ -69,6 +70,10 @@ class Runs:
                 k = int(np.argmax(bad[r]))
                 raise DataError(f"run {names[r]!r}: column {column!r} is {float(values[r, k])!r} at sample {k} "
                                 f"(t = {k * float(self.dt):.6g} s), a real sample; every real sample must be finite")
+        if not mask.all():  # padding is not data: the last real value, as stack_runs pads
+            last = (np.arange(mask.shape[0]), np.maximum(lengths - 1, 0))
+            pad = lambda v: None if v is None else np.where(mask, v, np.where(lengths > 0, v[last], 0.0)[:, None])
+            u, y, forcing = pad(u), pad(y), pad(forcing)
         for name, value in (("input", u), ("output", y), ("mask", mask), ("forcing", forcing)):
             object.__setattr__(self, name, value)
         object.__setattr__(self, "dt", float(self.dt))

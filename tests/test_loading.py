@@ -705,4 +705,6 @@ def test_runs_refuse_a_mask_with_a_hole_and_a_non_finite_real_sample():
     padded = np.arange(50)[None].repeat(2, 0) < np.array([[50], [40]])
     padding = u.copy()
     padding[1, 45] = np.nan  # past run b's end: padding, not data
-    assert Runs(mask=padded, **{**base, "input": padding}).lengths.tolist() == [50, 40]
+    runs = Runs(mask=padded, **{**base, "input": padding})
+    assert runs.lengths.tolist() == [50, 40]
+    assert np.all(runs.input[1, 40:] == u[1, 39])  # padding becomes the last real value, as stack_runs pads
