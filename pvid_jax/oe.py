@@ -12,6 +12,7 @@ import concurrent.futures
 import contextlib
 import functools
 import math
+import numbers
 import os
 from dataclasses import dataclass, field
 
@@ -222,7 +223,7 @@ def _continuous(z_model, cfg: _Config):
         return (*_closed_loop(cfg, params), 0.0)
     A, B, C, D = model.state_space(params)
     tau = model.delay_of(params)
-    if cfg.pade_order:
+    if cfg.pade_order and model.delay:
         A, B, C, D = _series(_pade_state_space(tau, cfg.pade_order), (A, B, C, D))
         tau = 0.0
     return A, B, C[None], jnp.reshape(D, (1,)), tau
@@ -291,7 +292,9 @@ def _gram_solver(Phi, ridge):
     """``v -> (PhiᵀPhi)⁻¹ v``, with column equilibration and a tiny ridge: an integrator state
     and a bias are (nearly) collinear, the ridge picks the smallest-norm split."""
     gram = Phi.T @ Phi
-    column = jnp.sqrt(jnp.diag(gram)) + 1e-300
+    # a zero column (a static model's placeholder state, C = 0) stays unscaled: its split is 0
+    diagonal = jnp.diag(gram)
+    column = jnp.sqrt(jnp.where(diagonal > 0, diagonal, 1.0))
     normalised = gram / jnp.outer(column, column) + ridge * jnp.eye(gram.shape[0])
     return lambda v: cholesky_solve(normalised, v / column) / column
 
@@ -789,10 +792,34 @@ def _solve_sharded(starts, data, *, mesh, **settings):
     return jax.shard_map(body, mesh=mesh, in_specs=(spec, spec), out_specs=spec, check_vma=False)(starts, data)
 
 
+def _whole_number(value, least: int) -> bool:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not np.isfinite(value):
+        return False
+    return value == int(value) and value >= least
+
+
+def _plant_key(plant):
+    """``(num, den)`` -> hashable float tuples, leading zeros trimmed; refuses what is not a
+    finite, proper transfer function, naming what is wrong."""
+    try:
+        num, den = plant
+        num, den = (np.trim_zeros(np.atleast_1d(np.asarray(p, float)), "f") for p in (num, den))
+    except (TypeError, ValueError):
+        raise ValueError(f"plant must be (num, den): two sequences of polynomial coefficients in s, highest power "
+                         f"first; got {plant!r}") from None
+    for name, p in (("numerator", num), ("denominator", den)):
+        if p.ndim != 1 or p.size == 0 or not np.all(np.isfinite(p)):
+            raise ValueError(f"plant {name} must be finite coefficients, not all zero; got {plant!r}")
+    if num.size > den.size:
+        raise ValueError(f"plant must be proper (num degree <= den degree); got num={tuple(num)}, den={tuple(den)}")
+    return tuple(num.tolist()), tuple(den.tolist())
+
+
 def _device_list(devices):
     if devices is None:
         return None
-    if isinstance(devices, int) and not isinstance(devices, bool):
+    if isinstance(devices, numbers.Integral) and not isinstance(devices, bool):
+        devices = int(devices)
         available = jax.devices()
         if not 1 <= devices <= len(available):
             raise ValueError(f"devices={devices}: this process sees {len(available)} JAX device(s)")
@@ -1183,6 +1210,8 @@ def _initial_estimates(runs: Runs, cfg: _Config, *, init, starts, delay_range, i
             if np.size(value) not in (1, runs.n_runs):
                 raise ValueError(f"init[{name!r}] has {np.size(value)} values; it needs one, or one per run "
                                  f"({runs.n_runs})")
+            if not np.all(np.isfinite(np.asarray(value, float))):
+                raise ValueError(f"init[{name!r}] must be finite; got {value!r}")
         if "tau" in init:  # every start begins at the given delay
             delays = np.full(len(delays), float(init["tau"]) if np.size(init["tau"]) == 1 else np.nan)
     else:
@@ -1267,6 +1296,13 @@ def _responses(values, omega, *, model):
     one = lambda theta: (model.frequency_response(_rows_to_params(model, theta), omega),
                          model.phase(_rows_to_params(model, theta), omega))
     return jax.vmap(one)(values)
+
+
+@functools.partial(jax.jit, static_argnames=("model",), compiler_options=_RUN_ONCE)
+def _log_response_jacobian(values, omega, *, model):
+    """d log(H(jω)·e^{-jωτ})/dθ ``[runs, F, P]`` (complex: Re is d ln|H|, Im is d arg H)."""
+    log_h = lambda theta: jnp.log(model.frequency_response(_rows_to_params(model, theta), omega))
+    return jax.vmap(jax.jacfwd(log_h))(values)
 
 
 @functools.partial(jax.jit, static_argnames=("model",), compiler_options=_RUN_ONCE)
@@ -1536,6 +1572,34 @@ class OEFit:
             h = np.asarray(_responses(jnp.asarray(values), jnp.asarray(omega), model=self.model)[0])
         return h * _plant_response(self.plant, omega)[None] if open_loop else h
 
+    def bode(self, omega, *, open_loop: bool = True, corrected: bool = True) -> dict:
+        """Magnitude and phase per run at omega (rad/s, > 0), with delta-method standard errors.
+
+        What MATLAB's ``bode`` returns as mag, phase, sdmag and sdphase: the parameter
+        covariance (Morelli-corrected when ``corrected``, else Cramér-Rao) propagated through
+        d log H(jω)/dθ. The plant is known, so it moves the values (``open_loop``, as in
+        :meth:`frequency_response`), not their errors.
+
+        Returns dict: omega ``[F]``; magnitude_db, phase_deg, magnitude_db_stderr,
+        phase_deg_stderr ``[runs, F]``. The phase is continuous (the factors' own angles, as
+        :meth:`crossover` reads it), not wrapped into (-180°, 180°].
+        """
+        omega = np.atleast_1d(np.asarray(omega, float))
+        if omega.ndim != 1 or not np.all(np.isfinite(omega) & (omega > 0)):
+            raise ValueError(f"omega must be a 1-D array of positive, finite frequencies (rad/s); got {omega!r}")
+        with float64():
+            values, w = jnp.asarray(_params_to_rows(self.model, self.params)), jnp.asarray(omega)
+            response, phase = (np.asarray(v) for v in _responses(values, w, model=self.model))
+            jacobian = np.asarray(_log_response_jacobian(values, w, model=self.model))
+        if open_loop:
+            response = response * _plant_response(self.plant, omega)[None]
+            phase = phase + _plant_phase(self.plant, omega)[None]
+        cov = self.covariance if corrected else self.covariance_cramer_rao
+        spread = lambda g: np.sqrt(np.clip(np.einsum("rfa,rab,rfb->rf", g, cov, g), 0, None))
+        return {"omega": omega, "magnitude_db": 20.0 * np.log10(np.abs(response)), "phase_deg": np.degrees(phase),
+                "magnitude_db_stderr": 20.0 / np.log(10.0) * spread(jacobian.real),
+                "phase_deg_stderr": np.degrees(spread(jacobian.imag))}
+
     def crossover(self, *, corrected: bool = True) -> dict:
         """Crossover of the open loop (H·Yc with a plant) per run, with delta-method errors.
 
@@ -1745,22 +1809,18 @@ def fit_oe(
         raise ValueError(f"Unknown solver: {solver!r}. It needs to be one of {list(_SOLVERS)}")
     if not cost_tol > 0:
         raise ValueError(f"cost_tol must be > 0; got {cost_tol!r}")
-    if int(starts) != starts or starts < 1:
-        raise ValueError(f"starts must be a whole number >= 1; got {starts!r}")
-    if runs_per_call is not None and (int(runs_per_call) != runs_per_call or runs_per_call < 1):
-        raise ValueError(f"runs_per_call must be a whole number >= 1; got {runs_per_call!r}")
-    if threads is not None and (int(threads) != threads or threads < 1):
-        raise ValueError(f"threads must be a whole number >= 1; got {threads!r}")
-    if not (0 < delay_range[0] <= delay_range[1]):
-        raise ValueError(f"delay_range must be (low, high) s with 0 < low <= high; got {delay_range!r}")
-    plant_key = None
-    if plant is not None:
-        num, den = plant
-        num = tuple(float(v) for v in np.atleast_1d(num))
-        den = tuple(float(v) for v in np.atleast_1d(den))
-        if len(np.trim_zeros(np.array(num), "f")) > len(np.trim_zeros(np.array(den), "f")):
-            raise ValueError(f"plant must be proper (num degree <= den degree); got num={num}, den={den}")
-        plant_key = (num, den)
+    for name, value, least in (("starts", starts, 1), ("max_steps", max_steps, 1), ("loop_pade_order", loop_pade_order, 1)):
+        if not _whole_number(value, least):
+            raise ValueError(f"{name} must be a whole number >= {least}; got {value!r}")
+    for name, value in (("runs_per_call", runs_per_call), ("threads", threads)):
+        if value is not None and not _whole_number(value, 1):
+            raise ValueError(f"{name} must be a whole number >= 1; got {value!r}")
+    if not (np.shape(delay_range) == (2,) and np.all(np.isfinite(np.asarray(delay_range, float)))
+            and 0 < delay_range[0] <= delay_range[1]):
+        raise ValueError(f"delay_range must be (low, high) s, finite, with 0 < low <= high; got {delay_range!r}")
+    if burn_in is not None and not (np.isfinite(burn_in) and burn_in >= 0):
+        raise ValueError(f"burn_in must be a finite number of seconds >= 0 (or None); got {burn_in!r}")
+    plant_key = None if plant is None else _plant_key(plant)
     cfg = _Config(model=cfg_model, hold=hold, pade_order=pade_order, noise=noise, closed_loop=bool(closed_loop),
                   forcing_enters=forcing_enters, plant=plant_key, loop_pade_order=int(loop_pade_order),
                   dt=float(runs.dt), ridge=1e-9)

@@ -3,9 +3,11 @@ solvers, starts and flags (the solver's mechanics are in test_oe_solver.py)."""
 
 import numpy as np
 import pytest
+import scipy.signal
 from analytic import DT, crossover_runs
 
 from pvid_jax import synthetic
+from pvid_jax.runs import Runs
 from pvid_jax.models import get_model
 from pvid_jax.oe import _pade_phase_error_deg, _physical_batch, fit_oe
 
@@ -125,6 +127,29 @@ def test_seed_loop_pilot_output_with_a_known_plant(closed_loop):
     for simulated, channel in zip(fit.simulated[0], measured):
         error = simulated[fitted] - channel[fitted]
         assert np.sqrt(np.mean(error**2)) < 2e-3 * np.sqrt(np.mean(channel[fitted] ** 2))
+    # fit.bode against scipy: the values of Yp·Yc, and the covariance propagated through
+    # central differences of scipy's log response
+    omega = np.geomspace(0.1, 30.0, 12)
+    bode = fit.bode(omega)
+
+    def log_loop(theta):
+        p = dict(zip(fit.model.param_names, theta))
+        _, h = scipy.signal.freqs([p["K"] * p["wn1"] ** 2], np.polymul([1, 2 * p["zeta1"] * p["wn1"], p["wn1"] ** 2], [1, 0]),
+                                  omega)
+        return np.log(h * np.exp(-1j * omega * p["tau"]))
+
+    theta = np.array([fit.params[n][0] for n in fit.model.param_names])
+    reference = log_loop(theta)
+    np.testing.assert_allclose(bode["magnitude_db"][0], 20 * np.log10(np.e) * reference.real, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(bode["phase_deg"][0], np.degrees(np.unwrap(reference.imag)), rtol=0, atol=1e-9)
+    assert -92 < bode["phase_deg"][0, 0] < -90  # continuous from the integrator's -90 deg (-91.1 at 0.1 rad/s)
+    steps = 1e-6 * np.abs(theta)
+    jacobian = np.stack([(log_loop(theta + h) - log_loop(theta - h)) / (2 * h[j])
+                         for j, h in enumerate(np.diag(steps))], axis=-1)
+    cov = fit.covariance[0]
+    for key, part, scale in (("magnitude_db", np.real, 20 * np.log10(np.e)), ("phase_deg", np.imag, 180 / np.pi)):
+        expected = scale * np.sqrt(np.einsum("fa,ab,fb->f", part(jacobian), cov, part(jacobian)))
+        np.testing.assert_allclose(bode[f"{key}_stderr"][0], expected, rtol=1e-5)
 
 
 def test_clean_campaign_precision_k_s():
@@ -235,3 +260,32 @@ def test_crossover_of_a_start_that_ran_off_is_nan_without_a_warning():
     assert values["phase_margin_deg"][0] == pytest.approx(180.0 + np.degrees(np.angle(loop(wc)) - wc * p["tau"]),
                                                           rel=1e-9)
     assert np.isnan(values["wc"][1]) and np.isnan(values["phase_margin_deg"][1])
+
+
+def test_a_static_gain_with_a_delay_fits():
+    # Table 1 entry 1 with a delay, K e^{-tau s}, has no dynamics: its placeholder state's
+    # free-response column is zero, and the column scaling made it 0/0, so every start cost
+    # inf and the fit stopped after 0 steps. Truth: y = 1.7 u(t - 0.13), written analytically.
+    t = np.arange(400) * DT
+    omega, phase = np.array([0.4, 1.1, 2.3, 4.7]), np.array([0.3, 2.0, 4.1, 1.0])
+    u = np.sin(np.outer(t, omega) + phase).sum(axis=1)
+    y = 1.7 * np.sin(np.outer(t - 0.13, omega) + phase).sum(axis=1)
+    runs = Runs(input=u[None], output=y[None], dt=DT, names=("gain",), conditions=("",))
+    fit = fit_oe(runs, model="table1:1", starts=2, noise_model=None)
+    assert fit.converged[0]
+    assert fit.params["K"][0] == pytest.approx(1.7, rel=1e-3)
+    assert abs(fit.tau[0] - 0.13) < 1e-3
+
+
+def test_a_pade_delay_on_a_model_without_one_is_the_model_itself():
+    # delay="pade:N" on a delay-free model built a Padé block of tau = 0 (0/0): NaN matrices.
+    # Without a delay there is nothing to approximate, so the system is the model's own.
+    from pvid_jax.models import rational_model
+    from pvid_jax.oe import _Config, _continuous
+
+    model = rational_model(0, 1, delay=False)
+    z = np.log(np.array([1.5, 3.0]))
+    config = lambda pade: _Config(model=model, hold="cubic", pade_order=pade, noise=("none", 0, 0), closed_loop=False,
+                                  forcing_enters="error", plant=None, loop_pade_order=6, dt=DT, ridge=1e-9)
+    for plain, approximated in zip(_continuous(z, config(0)), _continuous(z, config(3))):
+        np.testing.assert_array_equal(np.asarray(approximated), np.asarray(plain))

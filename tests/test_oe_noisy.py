@@ -86,6 +86,13 @@ def test_reported_standard_errors_match_the_scatter(white, corrected):
     for reported, observed in ((np.mean(stderr["tau"]), np.std(fit.tau, ddof=1)),
                                (np.mean(crossover["wc_stderr"]), np.std(crossover["wc"], ddof=1))):
         assert 1 / 1.5 <= reported / observed <= 1.5
+    # the Bode errors too (MATLAB's sdmag, sdphase). Measured: reported / observed 0.81-0.85 for
+    # the magnitude (0.80-0.84 uncorrected), 1.02 and 0.90 for the phase (1.00 and 0.88)
+    omega = np.array([0.5, 2.0, 8.0])
+    bode = fit.bode(omega, corrected=corrected)
+    for key in ("magnitude_db", "phase_deg"):
+        ratio = np.mean(bode[f"{key}_stderr"], axis=0) / np.std(bode[key], axis=0, ddof=1)
+        assert np.all((1 / 1.5 <= ratio) & (ratio <= 1.5)), (key, ratio)
 
 
 def test_campaign_default_beats_arx8():

@@ -183,10 +183,33 @@ def test_runs_in_groups_and_threads_equal_one_call_and_report_progress():
         np.testing.assert_array_equal(fit.n_steps, whole.n_steps)
 
 
-@pytest.mark.parametrize("keyword, value", [("threads", 0), ("threads", 1.5), ("runs_per_call", 0)])
+@pytest.mark.parametrize("keyword, value", [("threads", 0), ("threads", 1.5), ("runs_per_call", 0), ("starts", None),
+                                            ("max_steps", -3), ("loop_pade_order", 0)])
 def test_bad_group_settings_are_refused(keyword, value):
     with pytest.raises(ValueError, match=f"{keyword} must be a whole number >= 1; got {value}"):
         fit_oe(crossover_runs(2.0, 0.2, seeds=[1]), model="crossover", **{keyword: value})
+
+
+@pytest.mark.parametrize("keywords, message", [
+    # each was an IndexError, an OverflowError, a fit against the wrong plant or a blamed parameter
+    (dict(plant=((1.0,), (0.0, 1.0, 0.0))), None),  # leading zeros: the same plant as 1/s
+    (dict(plant=((0.0, 0.0, 1.0), (1.0, 0.0))), None),
+    (dict(plant="1/s"), "plant must be .num, den."),
+    (dict(plant=((np.nan,), (1.0, 0.0))), "plant numerator must be finite"),
+    (dict(plant=((), (1.0, 0.0))), "plant numerator must be finite coefficients, not all zero"),
+    (dict(plant=((1.0,), (0.0, 0.0))), "plant denominator must be finite coefficients, not all zero"),
+    (dict(delay_range=(0.1,)), "delay_range must be"),
+    (dict(delay_range=(0.1, np.inf)), "delay_range must be"),
+    (dict(burn_in=np.nan), "burn_in must be a finite"),
+    (dict(burn_in=-1.0), "burn_in must be a finite"),
+    (dict(init={"wc": np.nan, "tau": 0.2}), r"init\['wc'\] must be finite"),
+])
+def test_bad_fit_settings_are_refused_or_normalised(keywords, message):
+    if message is None:  # the plant's leading zeros are trimmed before anything uses it
+        assert oe._plant_key(keywords["plant"]) == ((1.0,), (1.0, 0.0))
+        return
+    with pytest.raises(ValueError, match=message):
+        fit_oe(crossover_runs(2.0, 0.2, seeds=[1]), model="crossover", **keywords)
 
 
 def test_other_solvers_run_from_one_thread():
