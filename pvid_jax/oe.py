@@ -86,6 +86,11 @@ class _Config:
         return 2 if (self.closed_loop and self.plant is not None) else 1
 
     @property
+    def static(self) -> bool:
+        """The model is a static gain (K e^{-tau s}): its one state is an unobservable placeholder."""
+        return not self.model.section_kinds
+
+    @property
     def gain_is_linear(self) -> bool:
         """Whether the simulated output is exp(z[0]) times something free of z[0]: the model's
         first parameter is its gain (:class:`~pvid_jax.models.Model`), log-parametrised, and
@@ -288,20 +293,23 @@ def _errors_at(discs, data, cfg: _Config, beta):
                       for c, disc in enumerate(discs)])
 
 
-def _gram_solver(Phi, ridge):
+def _gram_solver(Phi, ridge, static: bool = False):
     """``v -> (PhiᵀPhi)⁻¹ v``, with column equilibration and a tiny ridge: an integrator state
-    and a bias are (nearly) collinear, the ridge picks the smallest-norm split."""
+    and a bias are (nearly) collinear, the ridge picks the smallest-norm split. ``static``: the
+    model is a static gain, whose placeholder state's column is zero; it stays unscaled (its
+    share is 0). Only then, since any change to this expression moves every fit by rounding."""
     gram = Phi.T @ Phi
-    # a zero column (a static model's placeholder state, C = 0) stays unscaled: its split is 0
-    diagonal = jnp.diag(gram)
-    column = jnp.sqrt(jnp.where(diagonal > 0, diagonal, 1.0))
+    if static:
+        column = jnp.sqrt(jnp.where(jnp.diag(gram) > 0, jnp.diag(gram), 1.0))
+    else:
+        column = jnp.sqrt(jnp.diag(gram)) + 1e-300
     normalised = gram / jnp.outer(column, column) + ridge * jnp.eye(gram.shape[0])
     return lambda v: cholesky_solve(normalised, v / column) / column
 
 
-def _least_squares(Phi, ridge):
+def _least_squares(Phi, ridge, static: bool = False):
     """``b -> beta`` minimising |b - Phi·beta|² (see :func:`_gram_solver`)."""
-    gram_solve = _gram_solver(Phi, ridge)
+    gram_solve = _gram_solver(Phi, ridge, static)
     return lambda b: gram_solve(Phi.T @ b)
 
 
@@ -330,7 +338,7 @@ def _linearization(z, data, cfg: _Config):
     channels_of = lambda x: _channels(jnp.concatenate([z_model[:first], x]), data, cfg, forward_only=True)
     arrays, d_arrays, lag = _forward_mode(channels_of, z_model[first:], 0, has_aux=True)
     t, Phi = _system(z, data, cfg, discs=_discs(arrays, lag))[:2]
-    gram_solve = _gram_solver(Phi, cfg.ridge)
+    gram_solve = _gram_solver(Phi, cfg.ridge, cfg.static)
     beta = gram_solve(Phi.T @ t)
     errors_of = lambda a: _errors_at(_discs(a, lag), data, cfg, beta)
     errors, d_errors = jax.vmap(lambda d: jax.jvp(errors_of, (arrays,), (d,)), out_axes=(None, 2))(d_arrays)
@@ -354,7 +362,7 @@ def _residual(z, data, cfg):
     ``[channels]`` (rms of each measured output).
     """
     t, Phi = _system(z, data, cfg)[:2]
-    return t - Phi @ _least_squares(Phi, cfg.ridge)(t)
+    return t - Phi @ _least_squares(Phi, cfg.ridge, cfg.static)(t)
 
 
 # ---------------------------------------------------------------------------------------------
