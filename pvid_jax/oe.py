@@ -1857,9 +1857,12 @@ def fit_oe(
     if solver != "lm":  # no best start kept by the solver: the diagnosis will be needed
         jobs.append((_diagnose_batch, (jax.ShapeDtypeStruct((runs.n_runs, cfg.n_params), np.float64), data),
                      dict(cfg=cfg)))
+    estimate = functools.partial(_initial_estimates, runs, cfg, init=init, starts=int(starts), delay_range=delay_range,
+                                 init_entry=init_entry)
+    # a given start is checked before anything compiles (a bad one left a compilation running)
+    given = None if isinstance(init, str) and init == "arx" else estimate()
     with _compiling_ahead(jobs) as ready:
-        z0, fallback, delays = _initial_estimates(runs, cfg, init=init, starts=int(starts), delay_range=delay_range,
-                                                  init_entry=init_entry)
+        z0, fallback, delays = estimate() if given is None else given
         ready[0].result()
         with float64():
             # A start the data cannot simulate (the frequency-domain fit can push a mode the input
