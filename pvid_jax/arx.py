@@ -125,7 +125,8 @@ class ArxFit:
 
     Shapes: ``[runs]`` per run, or ``[runs, windows]`` with a sliding window; ``a`` and
     ``b`` add a last axis of na and nb. Windows that do not lie wholly within a run's
-    real samples hold NaN.
+    real samples hold NaN in the float fields (their integer counts, n_rows and rank, are
+    what the rows inside the run give).
 
     Attributes:
         a: output coefficients (entry 2: all 1, fixed). b: input coefficients as Table 1
@@ -140,7 +141,7 @@ class ArxFit:
             writes them) and B, in that order: the diagonal of s²·(XᵀX)⁻¹, s² the squared
             errors over n_rows less the coefficients (white equation errors assumed).
         rank: numerical rank of that observation matrix (singular values above
-            max(rows, columns)·eps of the largest). Below ``n_estimated`` the input does not
+            max(rows used, columns)·eps of the largest, as numpy.linalg.matrix_rank). Below ``n_estimated`` the input does not
             excite the structure: the coefficients are then the minimum-norm solution, not
             determined by the data.
         residual_variance: mean square of the one-step prediction errors over the rows used
@@ -249,7 +250,8 @@ def _fit_one(y, u, sample_mask, target_mask, *, n_a, n_b, integrator, b_scale, b
     regressors = jnp.stack(columns, axis=1) * weight[:, None]
     rhs = (target - known) * weight
     left, singular, right_t = jnp.linalg.svd(regressors, full_matrices=False)
-    cutoff = singular[0] * jnp.finfo(y.dtype).eps * max(rows, regressors.shape[1])
+    # numpy's matrix_rank tolerance over the rows used, not the batch's padded length
+    cutoff = singular[0] * jnp.finfo(y.dtype).eps * jnp.maximum(jnp.sum(valid), regressors.shape[1])
     safe = jnp.where(singular > cutoff, singular, 1.0)
     theta = right_t.T @ jnp.where(singular > cutoff, (left.T @ rhs) / safe, 0.0)
     prediction = regressors @ theta + known
@@ -303,10 +305,10 @@ def fit_arx(runs: Runs, *, entry: int = 8, bias: bool = True, window: tuple[int,
     first = int(first)
     lengths = runs.lengths
     for name, length in zip(runs.names, lengths):
-        if length - first < n_params:
+        if length - first <= n_params:  # no residual degree of freedom: no error variance, no standard errors
             raise DataError(
                 f"run {name!r}: {length} real samples give {max(length - first, 0)} regression rows from sample "
-                f"{first}; Table 1 entry {entry} {'with' if bias else 'without'} bias needs at least {n_params}"
+                f"{first}; Table 1 entry {entry} {'with' if bias else 'without'} bias needs more than {n_params}"
             )
     mask = runs.mask
     samples = np.arange(runs.n_samples)
@@ -314,10 +316,12 @@ def fit_arx(runs: Runs, *, entry: int = 8, bias: bool = True, window: tuple[int,
         starts = None
         masks = mask[:, None, :]
     else:
+        if not (np.shape(window) == (2,) and all(isinstance(v, (int, np.integer)) for v in window)):
+            raise ValueError(f"window=(length, step) must be two whole numbers of samples; got {window!r}")
         length, step = (int(v) for v in window)
-        if length - first < n_params or step < 1 or length > runs.n_samples:
+        if length - first <= n_params or step < 1 or length > runs.n_samples:
             raise ValueError(
-                f"window=(length, step) must have length - {first} >= {n_params} (entry {entry}, first_row "
+                f"window=(length, step) must have length - {first} > {n_params} (entry {entry}, first_row "
                 f"{first}), step >= 1 and length <= {runs.n_samples} samples; got {window!r}"
             )
         starts = np.arange(0, runs.n_samples - length + 1, step)

@@ -57,7 +57,7 @@ All functions are pure JAX, for one run; batch them with ``jax.vmap``. The publi
 jitted (their static arguments: ``dt``, ``method``, ``forward_only``, ``propagation``,
 ``n_samples``), so that a call outside a traced function compiles one program per shape, not
 one per operation (the delay tests: 158 -> 74 s), and inside one it is inlined. They need float64
-(run them under ``jax.enable_x64(True)`` or ``pvid_jax._numerics.float64()``).
+(run them under ``jax.enable_x64(True)`` or ``pvid_jax._numerics.float64()``) and refuse float32.
 """
 
 from __future__ import annotations
@@ -176,6 +176,14 @@ def _taylor_weights(polynomials, a):
     return jnp.stack(columns, axis=1)
 
 
+def _need_float64(dtype, what: str):
+    """Refuse float32 arithmetic (x64 off where the caller runs): near-integrator matrix
+    exponentials lose about 1e-5 of the output in it, without a word."""
+    if jnp.dtype(dtype) != jnp.float64:
+        raise TypeError(f"{what} computes in {jnp.dtype(dtype).name}: pvid_jax.delay needs float64. Run it under "
+                        "jax.enable_x64(True) or pvid_jax._numerics.float64() (fit_oe does so itself)")
+
+
 def _check_model(A, B, C, D):
     A, B, C, D = (jnp.asarray(v) for v in (A, B, C, D))
     if A.ndim != 2 or A.shape[0] != A.shape[1]:
@@ -187,6 +195,7 @@ def _check_model(A, B, C, D):
     if D.shape != ():
         raise ValueError(f"D must be a scalar for a SISO model; got shape {D.shape}")
     dtype = jnp.result_type(A, B, C, D, float)
+    _need_float64(dtype, "discretize")
     return A.astype(dtype), B.astype(dtype), C.astype(dtype), D.astype(dtype)
 
 
@@ -223,8 +232,10 @@ def discretize(A, B, C, D, tau, *, dt: float, method: str = "cubic", forward_onl
         dt = float(dt)
     except TypeError as error:
         raise TypeError(f"dt must be a static Python float (s); got {type(dt).__name__}") from error
-    if not dt > 0:
-        raise ValueError(f"dt must be > 0 s; got {dt}")
+    if not (math.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be a finite number of seconds > 0; got {dt}")
+    if not isinstance(tau, jax.core.Tracer) and not np.all(np.isfinite(np.asarray(tau, float))):
+        raise ValueError(f"tau must be a finite delay (s); got {tau!r}")
     return _discretize(A, B, C, D, tau, dt=dt, method=method, forward_only=forward_only)
 
 
@@ -346,9 +357,7 @@ def forced_response(disc: DelayedDiscrete, u, *, propagation: str = "scan", free
         free: for ``"blocked"`` and ``"fft"``, :func:`free_response` of ``disc`` when the
             caller has it already.
     """
-    u = jnp.asarray(u, dtype=disc.Phi.dtype)
-    if u.ndim != 1:
-        raise ValueError(f"u must be one run, shape [samples]; got {u.shape} (vmap over runs)")
+    u = _one_run(u, disc, "forced_response")
     sequence = _delayed_sequence(disc, u)
     n_samples = u.shape[0]
     if propagation == "blocked":
@@ -370,6 +379,15 @@ def forced_response(disc: DelayedDiscrete, u, *, propagation: str = "scan", free
     return states @ disc.C + shifted @ disc.D_taps
 
 
+def _one_run(u, disc: DelayedDiscrete, what: str):
+    """u as ``[samples]`` (at least one) in the model's dtype, which must be float64."""
+    u = jnp.asarray(u, dtype=disc.Phi.dtype)
+    _need_float64(u.dtype, what)
+    if u.ndim != 1 or u.shape[0] == 0:
+        raise ValueError(f"u must be one run, shape [samples] with at least one sample; got {u.shape} (vmap over runs)")
+    return u
+
+
 def _head(disc: DelayedDiscrete, n_samples: int):
     """Rows C Φ^k, k < min(block_length(n_samples), n_samples), by doubling."""
     return by_doubling(disc.C[None, :], disc.Phi, min(block_length(n_samples), int(n_samples)))
@@ -386,6 +404,7 @@ def free_response(disc: DelayedDiscrete, n_samples: int):
     sequential loop, and under forward mode about half the cost of doubling over all N rows
     (which concatenates ~log2(N) ever larger pieces).
     """
+    _need_float64(disc.Phi.dtype, "free_response")
     return _free_response(disc, int(n_samples))
 
 
@@ -416,9 +435,10 @@ def simulate(disc: DelayedDiscrete, u, x0, *, propagation: str = "scan"):
     Returns:
         ``[samples]`` output.
     """
-    u = jnp.asarray(u, dtype=disc.Phi.dtype)
-    if u.ndim != 1:
-        raise ValueError(f"u must be one run, shape [samples]; got {u.shape} (vmap over runs)")
+    u = _one_run(u, disc, "simulate")
+    if propagation not in ("scan", "associative", "blocked"):
+        raise ValueError(f"Unknown propagation {propagation!r} for simulate; it must be 'scan', 'associative' or "
+                         "'blocked'")
     x0 = jnp.asarray(x0, dtype=disc.Phi.dtype)
     if x0.shape != disc.C.shape:
         raise ValueError(f"x0 must have shape {disc.C.shape}; got {x0.shape}")
@@ -458,6 +478,7 @@ def pade(tau, order: int):
         raise ValueError(f"order must be a static int >= 0; got {order!r}")
     order = int(order)
     tau = jnp.asarray(tau, dtype=jnp.result_type(tau, float))
+    _need_float64(tau.dtype, "pade")
     k = np.arange(order + 1)
     c = pade_coefficients(order)
     # Powers by products, not tau ** k, so the gradient at tau = 0 is finite.

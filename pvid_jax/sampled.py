@@ -13,6 +13,7 @@ it maps to w' = j nu' with nu' = (2/T) tan(omega T / 2) (Eq. 11).
 
 from __future__ import annotations
 
+import numbers
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -82,9 +83,9 @@ def zoh(num, den, dt: float, *, delay_samples: int = 0):
     """
     num = _as_poly(num, "num")
     den = _as_poly(den, "den")
-    if not (np.isfinite(dt) and dt > 0):
-        raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
-    if int(delay_samples) != delay_samples or delay_samples < 0:
+    _check_dt(dt)
+    if not (isinstance(delay_samples, numbers.Real) and np.isfinite(delay_samples)
+            and int(delay_samples) == delay_samples >= 0):
         raise ValueError(f"delay_samples must be a whole number >= 0, got {delay_samples!r}")
     if not np.any(den):
         raise ValueError("den is identically zero")
@@ -108,6 +109,11 @@ def zoh(num, den, dt: float, *, delay_samples: int = 0):
     return np.concatenate([np.zeros(d), numd]), np.concatenate([dend, np.zeros(d)])
 
 
+def _check_dt(dt):
+    if not (isinstance(dt, numbers.Real) and np.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+
+
 def w_prime(numd, dend, dt: float):
     """The w' transform (inverse Tustin) of G(z): substitute z = (1 + w T/2)/(1 - w T/2).
 
@@ -122,6 +128,7 @@ def w_prime(numd, dend, dt: float):
     """
     numd = _as_poly(numd, "numd")
     dend = _as_poly(dend, "dend")
+    _check_dt(dt)
     n = max(len(numd), len(dend)) - 1
     numd = np.concatenate([np.zeros(n + 1 - len(numd)), numd])
     dend = np.concatenate([np.zeros(n + 1 - len(dend)), dend])
@@ -147,6 +154,7 @@ def w_prime(numd, dend, dt: float):
 
 def w_prime_frequency(omega, dt: float):
     """nu' = (2/T) tan(omega T / 2) in rad/s (Eq. 11), the w'-plane frequency of omega (rad/s)."""
+    _check_dt(dt)
     omega = np.asarray(omega, dtype=np.float64)
     return (2.0 / dt) * np.tan(omega * dt / 2.0)
 

@@ -186,6 +186,30 @@ def test_too_short_run_is_named():
     y, u = noisy_run(n=7)
     with pytest.raises(DataError, match="'short'.*entry 8"):
         fit_arx(one_run(y, u, name="short"), entry=8)
+    # as many rows as coefficients: no residual degree of freedom, so no error variance (it
+    # reported standard errors of 1e-14 and an infinite FPE)
+    y, u = noisy_run(n=10)
+    with pytest.raises(DataError, match="'short': 10 real samples give 7 regression rows .* needs more than 7"):
+        fit_arx(one_run(y, u, name="short"), entry=8)
+    with pytest.raises(ValueError, match="two whole numbers"):
+        fit_arx(one_run(*noisy_run(n=200)), entry=8, window=(60.9, 25.7))  # was cut to (60, 25)
+
+
+def test_rank_is_over_the_rows_used_whatever_shares_the_batch():
+    # Entry 1 on a nearly constant input: singular values 9.6e-14 apart, rank 2 by
+    # numpy.linalg.matrix_rank over the run's 99 rows. The tolerance scaled with the batch's
+    # padded length, so next to a 5000-sample run the same run came out rank 1.
+    rng = np.random.default_rng(0)
+    u = 1.0 + 2e-13 * rng.standard_normal(100)
+    y = 0.5 * np.roll(u, 1) + 1e-3 * rng.standard_normal(100)
+    X = np.stack([u[:-1], np.ones(99)], axis=1)
+    expected = np.linalg.matrix_rank(X)
+    long_u, long_y = rng.standard_normal(5000), rng.standard_normal(5000)
+    pad = lambda x: np.concatenate([x, np.full(4900, x[-1])])
+    mask = np.stack([np.arange(5000) < 100, np.ones(5000, bool)])
+    batch = Runs(input=np.stack([pad(u), long_u]), output=np.stack([pad(y), long_y]), dt=DT, names=("short", "long"),
+                 conditions=("", ""), mask=mask)
+    assert fit_arx(one_run(y, u), entry=1).rank[0] == fit_arx(batch, entry=1).rank[0] == expected == 2
 
 
 def test_model_frequency_response_oracles():

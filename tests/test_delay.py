@@ -302,10 +302,25 @@ def test_configuration_errors_name_the_value():
         delay.discretize(A, B, C, D, 0.1, dt=DT, method="tustin")
     with pytest.raises(ValueError, match=r"B must have shape"):
         delay.discretize(A, B[:2], C, D, 0.1, dt=DT, method="cubic")
-    with pytest.raises(ValueError, match="dt must be > 0"):
-        delay.discretize(A, B, C, D, 0.1, dt=0.0, method="cubic")
+    for dt in (0.0, np.inf):  # inf gave Phi = [[nan]]
+        with pytest.raises(ValueError, match="dt must be a finite number of seconds > 0"):
+            delay.discretize(A, B, C, D, 0.1, dt=dt, method="cubic")
+    for tau in (np.nan, np.inf):  # an all-NaN output before
+        with pytest.raises(ValueError, match="tau must be a finite delay"):
+            delay.discretize(A, B, C, D, tau, dt=DT, method="cubic")
     with pytest.raises(ValueError, match="order"):
         delay.pade(0.1, -1)
+    with jax.enable_x64(False):  # float32 lost ~1e-5 of a near-integrator's output, silently
+        with pytest.raises(TypeError, match="discretize computes in float32: pvid_jax.delay needs float64"):
+            delay.discretize(np.asarray(A, np.float32), B, C, D, 0.1, dt=DT)
+        with pytest.raises(TypeError, match="pade computes in float32"):
+            delay.pade(0.1, 2)
+    with jax.enable_x64(True):
+        disc = delay.discretize(A, B, C, D, 0.1, dt=DT)
+        with pytest.raises(ValueError, match="propagation 'fft' for simulate"):  # it listed 'fft' as allowed
+            delay.simulate(disc, np.ones(10), np.zeros(3), propagation="fft")
+        with pytest.raises(ValueError, match="at least one sample"):  # a gather-size TypeError before
+            delay.simulate(disc, np.ones(0), np.zeros(3))
 
 
 @pytest.mark.parametrize("method", ["zoh", "foh", "cubic"])

@@ -130,3 +130,14 @@ def test_errors_name_the_problem():
         table1(9)
     with pytest.raises(ValueError, match="missing"):
         table1(5).continuous(K=1.0)
+    # each was accepted (w' of dt = 0 or -0.1: the constant G(1) or garbage) or a bare numpy error
+    for dt in (0.0, -0.1, np.inf, None):
+        with pytest.raises(ValueError, match="dt must be a positive number of seconds"):
+            w_prime([0.5], [1.0, -0.5], dt)
+    with pytest.raises(ValueError, match="dt must be a positive number of seconds"):
+        w_prime_frequency([1.0], 0.0)
+    with pytest.raises(ValueError, match="dt must be a positive number of seconds"):
+        zoh([1.0], [1.0, 1.0], None)
+    for samples in (np.nan, np.inf, 1.5, -1):
+        with pytest.raises(ValueError, match="delay_samples must be a whole number >= 0"):
+            zoh([1.0], [1.0, 1.0], DT, delay_samples=samples)
