@@ -2,8 +2,9 @@
 
 ARX least squares read through the w' transform, Fourier coefficients on a sum of sines,
 and continuous-time output-error fits of H(s) e^{-tau s} with a continuous delay, batched
-over runs with JAX. All JAX work runs in float64 inside a local context; the global JAX
-configuration is never changed.
+over runs with JAX. The fits and their results run their JAX work in float64 inside a local
+context; the global JAX configuration is never changed. The low-level ``delay`` functions,
+building blocks for the caller's own JAX code, need float64 there and refuse float32.
 """
 
 from pvid_jax.runs import DataError, Runs
