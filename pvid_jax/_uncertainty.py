@@ -60,6 +60,31 @@ def ljung_box(x, *, lags: int, fitted: int = 0) -> float:
     return float(stats.chi2.sf(q, lags - fitted))
 
 
+def input_independence(error, u, used, *, lags: int) -> float:
+    """p-value that the errors are independent of the past input (the cross-correlation test of
+    MATLAB's ``resid``, in one number): Q = N·R², R² of the least-squares regression of the
+    errors e_t on φ_t = (u_{t-1}, ..., u_{t-lags}) over the ``used`` samples t >= lags, is
+    χ² on rank(φ) degrees of freedom (lags, unless the input is a few sines) when e is white
+    and independent of the past input (Söderström & Stoica, System
+    Identification, 1989, §11.4: N r̂ᵀR̂⁻¹r̂/σ̂², r̂ = Σ e_t φ_t/N, R̂ = Σ φ_t φ_tᵀ/N). Past inputs
+    only, so feedback does not reject it: in closed loop u_t depends on past errors, never on
+    later ones. Small: the model leaves input-driven dynamics in the errors. NaN where the
+    test cannot be made."""
+    error, u = np.asarray(error, float), np.asarray(u, float)
+    rows = np.flatnonzero(np.asarray(used, bool) & (np.arange(error.size) >= lags))
+    if rows.size <= 2 * lags:
+        return float("nan")
+    e = error[rows] - error[rows].mean()
+    phi = np.stack([u[rows - k] for k in range(1, lags + 1)], axis=1)
+    phi = phi - phi.mean(axis=0)
+    rank = np.linalg.matrix_rank(phi)  # below lags for an input of few sines: their span
+    if not (e @ e > 0) or rank == 0:
+        return float("nan")
+    explained = phi @ np.linalg.lstsq(phi, e, rcond=None)[0]
+    q = rows.size * float(explained @ explained) / float(e @ e)
+    return float(stats.chi2.sf(q, rank))
+
+
 def cramer_rao(jacobian, residual, *, n_linear: int = 0):
     """s² (JᵀJ)⁻¹ and s², with s² the residual variance on M - P - n_linear dof."""
     J = np.asarray(jacobian, float)

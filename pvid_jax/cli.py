@@ -152,6 +152,9 @@ class FitSummary:
         whiteness_p: ``[runs]`` Ljung-Box p-value of the one-step prediction errors (OE:
             ``OEFit.whiteness_p``; ARX: y minus its one-step prediction, 20 lags less the
             fitted a coefficients). Small: the errors are coloured (README, residual analysis).
+        independence_p: ``[runs]`` p-value that those errors are independent of the past 20
+            input samples (OE: ``OEFit.independence_p``; ARX: the same test on its one-step
+            errors). Small: the model leaves input-driven dynamics in the errors.
         omega: ``[freqs]`` rad/s; response: ``[runs, freqs]`` complex open-loop response
             (for ARX at nu' = omega in the w' plane).
         prediction: ``[runs, samples]`` model output (ARX: one-step prediction; OE: simulated),
@@ -181,6 +184,7 @@ class FitSummary:
     vaf: np.ndarray
     r2: np.ndarray
     whiteness_p: np.ndarray
+    independence_p: np.ndarray
     omega: np.ndarray
     response: np.ndarray
     prediction: np.ndarray
@@ -218,7 +222,7 @@ def arx_one_step_prediction(a, b_z, bias, u, y) -> np.ndarray:
 
 def fit_arx_summary(runs, *, entry: int, plant=None, omega=CURVE_OMEGA) -> FitSummary:
     """ARX (Table 1 ``entry``, with bias) on every run, read through w', as a :class:`FitSummary`."""
-    from pvid_jax._uncertainty import WHITENESS_LAGS, ljung_box
+    from pvid_jax._uncertainty import WHITENESS_LAGS, input_independence, ljung_box
     from pvid_jax.analysis import crossover_of
     from pvid_jax.arx import fit_arx
     from pvid_jax.sampled import freqresp, table1
@@ -234,6 +238,7 @@ def fit_arx_summary(runs, *, entry: int, plant=None, omega=CURVE_OMEGA) -> FitSu
     stderr = np.full_like(params, np.nan)  # where converged: the fit's (free a's, b's, B: as params)
     vaf = np.full(runs.n_runs, np.nan)
     whiteness = np.full(runs.n_runs, np.nan)
+    independence = np.full(runs.n_runs, np.nan)
     prediction = np.full(runs.output.shape, np.nan)
     wc, pm, tau_e = (np.full(runs.n_runs, np.nan) for _ in range(3))
     finite = np.all(np.isfinite(params), axis=1) & np.isfinite(fit.r2)
@@ -260,6 +265,8 @@ def fit_arx_summary(runs, *, entry: int, plant=None, omega=CURVE_OMEGA) -> FitSu
             vaf[i] = 100.0 * (1.0 - np.var(runs.output[i, lag:length] - prediction[i, lag:length])
                               / np.var(runs.output[i, lag:length]))
             error = (runs.output[i, :length] - prediction[i, :length])[runs.mask[i, :length]]
+            independence[i] = input_independence(np.where(np.isfinite(error), error, 0.0), runs.input[i, :length],
+                                                 np.isfinite(error), lags=WHITENESS_LAGS)
             whiteness[i] = ljung_box(error[np.isfinite(error)], lags=WHITENESS_LAGS,
                                       fitted=0 if integrator else structure.n_a)
             if plant is None:
@@ -271,7 +278,8 @@ def fit_arx_summary(runs, *, entry: int, plant=None, omega=CURVE_OMEGA) -> FitSu
     return FitSummary(
         model=f"arx:{entry}", method="arx", param_names=names, params=params, stderr=stderr,
         converged=converged, tau=np.full(runs.n_runs, np.nan), wc=wc, phase_margin_deg=pm, tau_e=tau_e,
-        vaf=vaf, r2=np.asarray(fit.r2, float), whiteness_p=whiteness, omega=np.asarray(omega), response=response,
+        vaf=vaf, r2=np.asarray(fit.r2, float), whiteness_p=whiteness, independence_p=independence, omega=np.asarray(omega),
+        response=response,
         prediction=prediction, prediction_label=f"ARX entry {entry}, one-step prediction",
         messages=messages, coefficients={"a": fit.a, "b": fit.b, "bias": fit.bias}, bic=np.asarray(bic, float),
     )
@@ -308,7 +316,8 @@ def fit_oe_summary(runs, *, model: str, delay: str = "cubic", starts: int = 8, c
         converged=np.asarray(fit.converged, bool), tau=np.asarray(fit.tau, float), wc=crossover["wc"],
         phase_margin_deg=crossover["phase_margin_deg"], tau_e=crossover["tau_e"],
         vaf=100.0 * np.asarray(fit.vaf, float), r2=np.asarray(fit.r2, float),  # VAF in %, as for ARX
-        whiteness_p=np.asarray(fit.whiteness_p, float), omega=np.asarray(omega),
+        whiteness_p=np.asarray(fit.whiteness_p, float), independence_p=np.asarray(fit.independence_p, float),
+        omega=np.asarray(omega),
         response=fit.frequency_response(omega),  # the open loop: Yp·Yc with a plant
         prediction=fit.simulated[:, 0], prediction_label=f"output error ({model}), simulated",
         messages=messages, bic=np.asarray(fit.bic, float), in_band=crossover["in_band"],
@@ -916,7 +925,7 @@ def _run_document(summary: FitSummary, runs, i: int) -> dict:
         "stderr": dict(zip(summary.param_names, summary.stderr[i].tolist())),
         "tau": summary.tau[i], "wc": summary.wc[i], "phase_margin_deg": summary.phase_margin_deg[i],
         "tau_e": summary.tau_e[i], "vaf": summary.vaf[i], "r2": summary.r2[i],
-        "whiteness_p": summary.whiteness_p[i], "bic": None if summary.bic is None else summary.bic[i],
+        "whiteness_p": summary.whiteness_p[i], "independence_p": summary.independence_p[i], "bic": None if summary.bic is None else summary.bic[i],
         "crossover_in_band": None if summary.in_band is None else bool(summary.in_band[i]),
         "delay_identifiable": None if summary.delay_identifiable is None else bool(summary.delay_identifiable[i]),
         "samples": int(runs.lengths[i]),
@@ -927,10 +936,10 @@ def _fit_summary_text(summary: FitSummary, runs, statistics: dict, comparison: d
     from pvid_jax import report
 
     header = ["run", "condition", "converged", "wc (rad/s)", "PM (deg)", "tau_e (s)", "tau (s)", "VAF (%)", "R²",
-              "white p"]
+              "white p", "indep p"]
     rows = [[runs.names[i], runs.conditions[i] or "", bool(summary.converged[i]), summary.wc[i],
              summary.phase_margin_deg[i], summary.tau_e[i], summary.tau[i], summary.vaf[i], summary.r2[i],
-             summary.whiteness_p[i]]
+             summary.whiteness_p[i], summary.independence_p[i]]
             for i in range(runs.n_runs)]
     lines = [report.format_table(header, rows, title=f"pvid fit: model {summary.model}, {runs.n_runs} run(s), "
                                                      f"dt = {runs.dt:.6g} s")]

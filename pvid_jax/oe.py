@@ -1504,6 +1504,11 @@ class OEFit:
             errors allow for that (Morelli's correction), but a direct fit on closed-loop data
             is consistent only with a noise model that does whiten them: compare with
             ``closed_loop=True`` (README, "Noisy, closed-loop data").
+        independence_p: ``[runs]`` residual analysis: the p-value that the whitened errors
+            of the output are independent of the past 20 input samples (runs.input; a χ² on
+            their regression, :func:`~pvid_jax._uncertainty.input_independence`, MATLAB's
+            ``resid`` cross-correlation in one number). Small: the model misses input-driven
+            dynamics. It assumes white errors, so read it where whiteness_p is not small.
         stderr: name -> ``[runs]`` standard errors with Morelli's correction for coloured
             residuals (the reported default); stderr_cramer_rao: the uncorrected bounds.
         covariance, covariance_cramer_rao: ``[runs, P, P]`` over ``model.param_names``.
@@ -1540,6 +1545,7 @@ class OEFit:
     r2: np.ndarray
     simulated: np.ndarray
     whiteness_p: np.ndarray
+    independence_p: np.ndarray
     stderr: dict
     stderr_cramer_rao: dict
     covariance: np.ndarray
@@ -1930,6 +1936,7 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
     vaf = np.full(n_runs, np.nan)
     r2 = np.full(n_runs, np.nan)
     whiteness_p = np.full(n_runs, np.nan)
+    independence_p = np.full(n_runs, np.nan)
     log_likelihood = np.full(n_runs, np.nan)
     n_used = weight.sum(-1)
     for i in range(n_runs):
@@ -1952,6 +1959,8 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
                                               fitted=cfg.noise[1] + cfg.noise[2])
                        for r in by_channel]
         whiteness_p[i] = min(1.0, channels * np.min(per_channel))  # NaN if any channel has no test
+        independence_p[i] = _uncertainty.input_independence(by_channel[0], data["u"][i], used,
+                                                            lags=_uncertainty.WHITENESS_LAGS)
         log_likelihood[i] = _uncertainty.gaussian_log_likelihood(by_channel, n_used[i], data["scale"][i])
     sd = np.sqrt(np.clip(np.diagonal(cov, axis1=1, axis2=2), 0, None))
     sd_cr = np.sqrt(np.clip(np.diagonal(cov_cr, axis1=1, axis2=2), 0, None))
@@ -1976,6 +1985,7 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
         start_costs=start_costs, start_converged=start_converged, start_steps=np.asarray(start_steps),
         start_delays=np.asarray(delays),
         residual_variance=variance, vaf=vaf, r2=r2, simulated=simulated, whiteness_p=whiteness_p,
+        independence_p=independence_p,
         stderr={n: sd[:, j] for j, n in enumerate(model.param_names)},
         stderr_cramer_rao={n: sd_cr[:, j] for j, n in enumerate(model.param_names)},
         covariance=cov, covariance_cramer_rao=cov_cr, correlation=corr, delay_identifiable=identifiable,

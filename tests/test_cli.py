@@ -246,8 +246,8 @@ def test_fit_json_document_and_report(campaign_folder, clean_campaign, tmp_path)
     truth = np.array([t["wc"] for t in runs.truth])
     for record, true_wc in zip(document["runs"], truth):
         assert set(record) >= {"file", "condition", "converged", "params", "stderr", "tau", "wc",
-                               "phase_margin_deg", "tau_e", "vaf", "r2", "whiteness_p"}
-        assert 0.0 <= record["whiteness_p"] <= 1.0
+                               "phase_margin_deg", "tau_e", "vaf", "r2", "whiteness_p", "independence_p"}
+        assert 0.0 <= record["whiteness_p"] <= 1.0 and 0.0 <= record["independence_p"] <= 1.0
         assert record["converged"] is True
         assert list(record["params"]) == ["a1", "a2", "a3", "b1", "b2", "b3", "B"] == list(record["stderr"])
         assert record["tau"] is None  # ARX has no delay
@@ -265,6 +265,11 @@ def test_fit_json_document_and_report(campaign_folder, clean_campaign, tmp_path)
     rows = residual.size
     bic = rows * (np.log(2 * np.pi * np.mean(residual ** 2)) + 1) + 7 * np.log(rows)
     assert document["runs"][0]["bic"] == pytest.approx(bic, rel=1e-6)
+    from pvid_jax._uncertainty import input_independence  # its law is tested in test_noise.py
+
+    errors = np.r_[np.zeros(3), residual]
+    independence = input_independence(errors, u, np.arange(u.size) >= 3, lags=20)
+    assert document["runs"][0]["independence_p"] == pytest.approx(independence, rel=1e-6, abs=1e-12)
     wc = np.array([r["wc"] for r in document["runs"]])
     labels = np.array(runs.conditions)
     for condition, stats in document["conditions"].items():
@@ -333,6 +338,7 @@ def test_fit_output_error_crossover_model_recovers_analytic_truth(tmp_path):
     fit = fit_oe(load_runs([tmp_path / "a.csv", tmp_path / "b.csv"], input="e", output="y"), model="crossover",
                  starts=2)
     np.testing.assert_allclose([r["bic"] for r in document["runs"]], fit.bic, rtol=1e-9)
+    np.testing.assert_allclose([r["independence_p"] for r in document["runs"]], fit.independence_p, rtol=1e-6)
 
 
 # --------------------------------------------------------------------------- bad input
@@ -556,7 +562,7 @@ def test_statistics_leave_out_crossovers_above_the_nyquist_frequency():
         model="precision-k/s", method="oe", param_names=["tau"], params=np.zeros((n, 1)), stderr=np.zeros((n, 1)),
         converged=np.ones(n, bool), tau=np.full(n, 0.2), wc=wc, phase_margin_deg=np.full(n, 40.0),
         tau_e=np.full(n, 0.3), vaf=np.full(n, 90.0), r2=np.full(n, 0.9), whiteness_p=np.full(n, 0.5),
-        omega=np.ones(1), response=np.ones((n, 1)), prediction=np.zeros((n, 4)), prediction_label="",
+        independence_p=np.full(n, 0.5), omega=np.ones(1), response=np.ones((n, 1)), prediction=np.zeros((n, 4)), prediction_label="",
         in_band=wc < np.pi * 12)
     statistics = condition_statistics(summary, conditions)
     assert statistics["3g"]["wc_mean"] == pytest.approx(2.2) and statistics["3g"]["n_without_crossover"] == 1

@@ -293,6 +293,37 @@ def test_ljung_box_has_its_chi2_law_on_white_noise_and_rejects_ar1():
     assert np.isnan(_uncertainty.ljung_box(white[0, :20], lags=20))  # too short
 
 
+def test_input_independence_has_its_chi2_law_and_rejects_an_input_left_in_the_errors():
+    # Under the null (white errors independent of a coloured input) Q ~ chi2(lags): 2000 pairs
+    # of 1000 samples, the share below 0.05 within 4.4 binomial s.d. and KS not rejected. The
+    # statistic against its textbook form N r'R^-1 r / s^2 (Söderström & Stoica §11.4) built by
+    # hand; errors holding u_{t-3} at half their sd (a fifth of their variance) rejected beyond doubt.
+    rng = np.random.default_rng(7)
+    n, lags = 1000, 20
+    used = np.arange(n) >= 5
+    inputs = scipy.signal.lfilter([1.0], [1.0, -0.8], rng.standard_normal((2000, n)), axis=1)
+    errors = rng.standard_normal((2000, n))
+    p = np.array([_uncertainty.input_independence(e, u, used, lags=lags) for e, u in zip(errors, inputs)])
+    assert abs(np.mean(p < 0.05) - 0.05) < 4.4 * np.sqrt(0.05 * 0.95 / p.size)
+    assert scipy.stats.kstest(p, "uniform").pvalue > 1e-3
+    e, u = errors[0], inputs[0]
+    rows = np.arange(lags, n)
+    phi = np.stack([u[rows - k] - u[rows - k].mean() for k in range(1, lags + 1)], axis=1)
+    x = e[rows] - e[rows].mean()
+    r, R, s2 = phi.T @ x / rows.size, phi.T @ phi / rows.size, x @ x / rows.size
+    q = rows.size * r @ np.linalg.solve(R, r) / s2
+    assert _uncertainty.input_independence(e, u, used, lags=lags) == pytest.approx(scipy.stats.chi2.sf(q, lags),
+                                                                                      rel=1e-9)
+    leaky = errors[:20] + 0.5 * np.roll(inputs[:20], 3, axis=1) / inputs[:20].std()
+    assert all(_uncertainty.input_independence(e, u, used, lags=lags) < 1e-6 for e, u in zip(leaky, inputs[:20]))
+    assert np.isnan(_uncertainty.input_independence(e[:30], u[:30], used[:30], lags=lags))  # too short
+    # an input of 5 sines spans 10 of the 20 lags: chi2 on that rank (on 20 dof p was skewed high)
+    t = np.arange(n)
+    sines = [np.sin(np.outer(t, [0.05, 0.2, 0.45, 0.9, 1.7]) + rng.uniform(0, 6.3, 5)).sum(axis=1) for _ in range(1000)]
+    p = np.array([_uncertainty.input_independence(e, u, used, lags=lags) for e, u in zip(errors, sines)])
+    assert scipy.stats.kstest(p, "uniform").pvalue > 1e-3
+
+
 # ---------------------------------------------------------------------------------------------
 # information criteria of fit_oe (known truth of a simulation)
 # ---------------------------------------------------------------------------------------------

@@ -48,6 +48,17 @@ def test_residual_analysis_tells_a_whitening_noise_model_from_none(white):
     assert scipy.stats.kstest(fit.whiteness_p, "uniform").pvalue > 1e-3
     plain = fit_oe(runs.select(list(range(8))), model="crossover-nm", noise_model=None)
     assert np.all(plain.whiteness_p < 1e-10)
+    # and that the right model leaves no input in the errors (measured: independence p 0.08-0.98)
+    assert np.sum(fit.independence_p < 0.01) <= 1
+
+
+def test_residual_analysis_finds_the_input_a_model_leaves_in_its_errors(white):
+    # Without the neuromuscular mode (ωc/s e^{-τs} fitted to the seed loop, whose truth has one
+    # at 10 rad/s) the errors hold input-driven dynamics: measured independence p below 0.02 on
+    # 7 of 8 runs (1e-3 and less on 6), against 0.08-0.98 for the right model above.
+    runs = white[0].select(list(range(8)))
+    wrong = fit_oe(runs, model="crossover")
+    assert np.sum(wrong.independence_p < 0.02) >= 6
 
 
 def test_white_noise_closed_loop_is_unbiased(white):
