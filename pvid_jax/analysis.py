@@ -188,7 +188,7 @@ def fit_crossover_model(omega, response, *, band: tuple[float, float] | None = N
     count = fitted.sum(axis=-1)
     if np.any(count < 2):
         raise ValueError(f"band {band!r} rad/s holds {count.min()} finite frequencies of {omega} in some row; need at least 2")
-    phase = np.where(fitted, _unwrapped_phase(np.where(fitted, response, np.nan)), 0.0)
+    phase = np.where(fitted, _unwrapped_phase(response), 0.0)  # along the whole grid, then the band
     with np.errstate(divide="ignore", invalid="ignore"):
         log_magnitude = np.where(fitted, np.log(np.abs(response)), 0.0)
     w = np.where(fitted, omega, 0.0)

@@ -111,6 +111,10 @@ def test_fit_crossover_model_is_exact_on_the_model():
     result = fit_crossover_model(omega, crossover_model(1.7, 0.21)(omega))
     np.testing.assert_allclose([result["wc"], result["tau_e"]], [1.7, 0.21], rtol=1e-12)
     assert result["rms_log_magnitude"] < 1e-12 and result["rms_phase_deg"] < 1e-10
+    # a band whose phase is past -270 deg (-296 at 12 rad/s): unwrapped along the whole grid first
+    omega = np.geomspace(0.5, 20, 40)
+    result = fit_crossover_model(omega, crossover_model(1.7, 0.3)(omega), band=(10.0, 20.0))
+    np.testing.assert_allclose([result["wc"], result["tau_e"]], [1.7, 0.3], rtol=1e-12)
 
 
 def test_fit_crossover_model_against_scipy_least_squares():
