@@ -25,6 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
+from pvid_jax.analysis import _unwrapped_phase
+
 __all__ = [
     "SEED_TABLE3",
     "SEED_RESULTS",
@@ -150,17 +152,17 @@ def magnitude_phase(response) -> tuple[np.ndarray, np.ndarray]:
     response = np.asarray(response, dtype=complex)
     with np.errstate(divide="ignore", invalid="ignore"):
         magnitude_db = 20.0 * np.log10(np.abs(response))
-    finite = np.isfinite(response)
-    filled = np.where(finite, response, 1.0)
-    phase = np.degrees(np.unwrap(np.angle(filled), axis=-1))
+    # over each run's finite entries: a NaN filled in could move the later phases by 360 deg
+    phase = np.degrees(_unwrapped_phase(response)) if response.size else np.zeros(response.shape)
     if phase.shape[-1] > 0:
-        first = phase[..., :1]
+        rows = phase.reshape(-1, phase.shape[-1])
+        first = rows[np.arange(rows.shape[0]), np.argmax(np.isfinite(rows), axis=1)][:, None]  # NaN: none
+        have = np.isfinite(first)
         # circular mean of the first phases, placed in (-270, 90] deg: loops lag
-        mean_direction = np.angle(np.sum(np.where(finite[..., :1], np.exp(1j * np.radians(first)), 0.0)))
+        mean_direction = np.angle(np.sum(np.where(have, np.exp(1j * np.radians(np.where(have, first, 0.0))), 0.0)))
         reference = np.degrees(mean_direction)
         reference = reference - 360.0 if reference > 90.0 else reference
-        phase = phase - 360.0 * np.round((first - reference) / 360.0)
-    phase = np.where(finite, phase, np.nan)
+        phase = (rows - np.where(have, 360.0 * np.round((first - reference) / 360.0), 0.0)).reshape(phase.shape)
     return magnitude_db, phase
 
 

@@ -74,6 +74,12 @@ def test_magnitude_phase_unwraps_delay_and_aligns_runs():
     straddling = np.exp(-1j * np.radians([[179.0, 185.0], [181.0, 186.0]]))
     _, phase = report.magnitude_phase(straddling)
     np.testing.assert_allclose(phase, [[-179.0, -185.0], [-181.0, -186.0]], atol=1e-9)
+    # An absent point (NaN) just before the cut: it was filled with phase 0 before unwrapping,
+    # which put the later points a turn off (+175 for -185 deg).
+    holed = np.exp(-1j * np.radians([170.0, 175.0, 185.0, 190.0]))
+    holed[1] = np.nan
+    _, phase = report.magnitude_phase(holed)
+    np.testing.assert_allclose(phase, [-170.0, np.nan, -185.0, -190.0], atol=1e-9)
 
 
 def _line(ax, label_start):
