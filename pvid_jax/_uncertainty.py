@@ -60,7 +60,7 @@ def ljung_box(x, *, lags: int, fitted: int = 0) -> float:
     return float(stats.chi2.sf(q, lags - fitted))
 
 
-def input_independence(error, u, used, *, lags: int) -> float:
+def input_independence(error, u, used, *, lags: int, fitted: int = 0) -> float:
     """p-value that the errors are independent of the past input (the cross-correlation test of
     MATLAB's ``resid``, in one number): Q = N·R², R² of the least-squares regression of the
     errors e_t on φ_t = (u_{t-1}, ..., u_{t-lags}) over the ``used`` samples t >= lags, is
@@ -68,8 +68,10 @@ def input_independence(error, u, used, *, lags: int) -> float:
     and independent of the past input (Söderström & Stoica, System
     Identification, 1989, §11.4: N r̂ᵀR̂⁻¹r̂/σ̂², r̂ = Σ e_t φ_t/N, R̂ = Σ φ_t φ_tᵀ/N). Past inputs
     only, so feedback does not reject it: in closed loop u_t depends on past errors, never on
-    later ones. Small: the model leaves input-driven dynamics in the errors. NaN where the
-    test cannot be made."""
+    later ones. Small: the model leaves input-driven dynamics in the errors. ``fitted``: lags
+    the errors were fitted orthogonal to (an ARX model's n_b input coefficients), taken off
+    the degrees of freedom as Ljung-Box takes a noise model's. NaN where the test cannot be
+    made."""
     error, u = np.asarray(error, float), np.asarray(u, float)
     rows = np.flatnonzero(np.asarray(used, bool) & (np.arange(error.size) >= lags))
     if rows.size <= 2 * lags:
@@ -82,7 +84,7 @@ def input_independence(error, u, used, *, lags: int) -> float:
         return float("nan")
     explained = phi @ np.linalg.lstsq(phi, e, rcond=None)[0]
     q = rows.size * float(explained @ explained) / float(e @ e)
-    return float(stats.chi2.sf(q, rank))
+    return float(stats.chi2.sf(q, max(rank - fitted, 1)))
 
 
 def cramer_rao(jacobian, residual, *, n_linear: int = 0):

@@ -18,6 +18,7 @@ which equals G(e^{j Omega T}) with omega = (2/T) tan(Omega T/2) (Eq. 11).
 from __future__ import annotations
 
 import functools
+import numbers
 from dataclasses import dataclass
 
 import jax
@@ -316,7 +317,8 @@ def fit_arx(runs: Runs, *, entry: int = 8, bias: bool = True, window: tuple[int,
         starts = None
         masks = mask[:, None, :]
     else:
-        if not (np.shape(window) == (2,) and all(isinstance(v, (int, np.integer)) for v in window)):
+        if not (np.shape(window) == (2,) and all(isinstance(v, numbers.Real) and not isinstance(v, bool)
+                                                 and np.isfinite(v) and v == int(v) for v in window)):
             raise ValueError(f"window=(length, step) must be two whole numbers of samples; got {window!r}")
         length, step = (int(v) for v in window)
         if length - first <= n_params or step < 1 or length > runs.n_samples:

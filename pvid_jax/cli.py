@@ -266,7 +266,7 @@ def fit_arx_summary(runs, *, entry: int, plant=None, omega=CURVE_OMEGA) -> FitSu
                               / np.var(runs.output[i, lag:length]))
             error = (runs.output[i, :length] - prediction[i, :length])[runs.mask[i, :length]]
             independence[i] = input_independence(np.where(np.isfinite(error), error, 0.0), runs.input[i, :length],
-                                                 np.isfinite(error), lags=WHITENESS_LAGS)
+                                                 np.isfinite(error), lags=WHITENESS_LAGS, fitted=structure.n_b)
             whiteness[i] = ljung_box(error[np.isfinite(error)], lags=WHITENESS_LAGS,
                                       fitted=0 if integrator else structure.n_a)
             if plant is None:

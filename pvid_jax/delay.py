@@ -180,8 +180,10 @@ def _need_float64(dtype, what: str):
     """Refuse float32 arithmetic (x64 off where the caller runs): near-integrator matrix
     exponentials lose about 1e-5 of the output in it, without a word."""
     if jnp.dtype(dtype) != jnp.float64:
-        raise TypeError(f"{what} computes in {jnp.dtype(dtype).name}: pvid_jax.delay needs float64. Run it under "
-                        "jax.enable_x64(True) or pvid_jax._numerics.float64() (fit_oe does so itself)")
+        cause = ("its arguments are float32: pass float64 arrays" if jax.config.jax_enable_x64 else
+                 "JAX's x64 is off here: run it under jax.enable_x64(True) or pvid_jax._numerics.float64() "
+                 "(fit_oe does so itself)")
+        raise TypeError(f"{what} computes in {jnp.dtype(dtype).name}: pvid_jax.delay needs float64, and {cause}")
 
 
 def _check_model(A, B, C, D):

@@ -84,8 +84,8 @@ def zoh(num, den, dt: float, *, delay_samples: int = 0):
     num = _as_poly(num, "num")
     den = _as_poly(den, "den")
     _check_dt(dt)
-    if not (isinstance(delay_samples, numbers.Real) and np.isfinite(delay_samples)
-            and int(delay_samples) == delay_samples >= 0):
+    if not (np.ndim(delay_samples) == 0 and isinstance(np.asarray(delay_samples).item(), numbers.Real)
+            and np.isfinite(delay_samples) and int(delay_samples) == delay_samples >= 0):
         raise ValueError(f"delay_samples must be a whole number >= 0, got {delay_samples!r}")
     if not np.any(den):
         raise ValueError("den is identically zero")
@@ -110,7 +110,12 @@ def zoh(num, den, dt: float, *, delay_samples: int = 0):
 
 
 def _check_dt(dt):
-    if not (isinstance(dt, numbers.Real) and np.isfinite(dt) and dt > 0):
+    """dt a finite real scalar > 0 (a Python or NumPy number, or a 0-d array)."""
+    try:
+        ok = np.ndim(dt) == 0 and np.isrealobj(dt) and bool(np.isfinite(dt) and dt > 0)
+    except TypeError:  # None, a string
+        ok = False
+    if not ok:
         raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
 
 

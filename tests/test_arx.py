@@ -193,6 +193,8 @@ def test_too_short_run_is_named():
         fit_arx(one_run(y, u, name="short"), entry=8)
     with pytest.raises(ValueError, match="two whole numbers"):
         fit_arx(one_run(*noisy_run(n=200)), entry=8, window=(60.9, 25.7))  # was cut to (60, 25)
+    whole = fit_arx(one_run(*noisy_run(n=200)), entry=8, window=(60.0, np.int64(25)))
+    np.testing.assert_array_equal(whole.a, fit_arx(one_run(*noisy_run(n=200)), entry=8, window=(60, 25)).a)
 
 
 def test_rank_is_over_the_rows_used_whatever_shares_the_batch():
@@ -370,3 +372,23 @@ def test_rank_equals_numpy_matrix_rank_and_flags_an_input_that_does_not_excite()
 
     summary = fit_arx_summary(one_run(y, u), entry=8)
     assert not summary.converged[0] and "rank deficient (rank 5 of 7" in summary.messages[0]
+
+
+def test_the_summary_tests_of_its_errors_have_their_law_on_a_true_arx_system():
+    # 200 runs of a true entry-8 system (coloured input, white equation error): pvid fit's
+    # whiteness and input-independence p-values of the one-step errors must be uniform. Least
+    # squares makes the errors orthogonal to the n_b input lags, so the independence test
+    # takes them off its degrees of freedom (on all 20 the p-values skewed high: KS 1e-19).
+    from pvid_jax.cli import fit_arx_summary
+
+    rng = np.random.default_rng(1)
+    n_runs, n = 200, 1500
+    u = scipy.signal.lfilter([1.0], [1.0, -0.5], rng.standard_normal((n_runs, n)), axis=1)
+    a, b = np.array([1.2, -0.5, 0.1]), np.array([0.5, 0.3, 0.2])
+    y = scipy.signal.lfilter(np.r_[0.0, b], np.r_[1.0, -a], u, axis=1)
+    y += scipy.signal.lfilter([1.0], np.r_[1.0, -a], rng.standard_normal((n_runs, n)), axis=1)
+    runs = Runs(input=u, output=y, dt=DT, names=tuple(f"r{i}" for i in range(n_runs)), conditions=("",) * n_runs)
+    summary = fit_arx_summary(runs, entry=8)
+    for p in (summary.independence_p, summary.whiteness_p):
+        assert scipy.stats.kstest(p, "uniform").pvalue > 1e-3
+        assert abs(np.mean(p < 0.05) - 0.05) < 4.4 * np.sqrt(0.05 * 0.95 / n_runs)

@@ -268,7 +268,7 @@ def test_fit_json_document_and_report(campaign_folder, clean_campaign, tmp_path)
     from pvid_jax._uncertainty import input_independence  # its law is tested in test_noise.py
 
     errors = np.r_[np.zeros(3), residual]
-    independence = input_independence(errors, u, np.arange(u.size) >= 3, lags=20)
+    independence = input_independence(errors, u, np.arange(u.size) >= 3, lags=20, fitted=3)
     assert document["runs"][0]["independence_p"] == pytest.approx(independence, rel=1e-6, abs=1e-12)
     wc = np.array([r["wc"] for r in document["runs"]])
     labels = np.array(runs.conditions)

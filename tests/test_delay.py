@@ -311,11 +311,13 @@ def test_configuration_errors_name_the_value():
     with pytest.raises(ValueError, match="order"):
         delay.pade(0.1, -1)
     with jax.enable_x64(False):  # float32 lost ~1e-5 of a near-integrator's output, silently
-        with pytest.raises(TypeError, match="discretize computes in float32: pvid_jax.delay needs float64"):
+        with pytest.raises(TypeError, match="discretize computes in float32: pvid_jax.delay needs float64, and JAX's x64 is off"):
             delay.discretize(np.asarray(A, np.float32), B, C, D, 0.1, dt=DT)
         with pytest.raises(TypeError, match="pade computes in float32"):
             delay.pade(0.1, 2)
     with jax.enable_x64(True):
+        with pytest.raises(TypeError, match="pade computes in float32: .* its arguments are float32"):
+            delay.pade(np.float32(0.1), 2)
         disc = delay.discretize(A, B, C, D, 0.1, dt=DT)
         with pytest.raises(ValueError, match="propagation 'fft' for simulate"):  # it listed 'fft' as allowed
             delay.simulate(disc, np.ones(10), np.zeros(3), propagation="fft")

@@ -138,6 +138,7 @@ def test_errors_name_the_problem():
         w_prime_frequency([1.0], 0.0)
     with pytest.raises(ValueError, match="dt must be a positive number of seconds"):
         zoh([1.0], [1.0, 1.0], None)
+    np.testing.assert_array_equal(zoh([1.0], [1.0, 1.0], np.asarray(DT))[1], zoh([1.0], [1.0, 1.0], DT)[1])  # 0-d
     for samples in (np.nan, np.inf, 1.5, -1):
         with pytest.raises(ValueError, match="delay_samples must be a whole number >= 0"):
             zoh([1.0], [1.0, 1.0], DT, delay_samples=samples)
