@@ -281,7 +281,8 @@ def fit_arx_summary(runs, *, entry: int, plant=None, omega=CURVE_OMEGA) -> FitSu
         vaf=vaf, r2=np.asarray(fit.r2, float), whiteness_p=whiteness, independence_p=independence, omega=np.asarray(omega),
         response=response,
         prediction=prediction, prediction_label=f"ARX entry {entry}, one-step prediction",
-        messages=messages, coefficients={"a": fit.a, "b": fit.b, "bias": fit.bias}, bic=np.asarray(bic, float),
+        messages=messages, coefficients={"a": fit.a, "b": fit.b, "bias": fit.bias, "converged": converged},
+        bic=np.asarray(bic, float),
     )
 
 
@@ -681,26 +682,28 @@ def reproduce(out: Path, *, seed: int = 0, with_oe: bool = False, progress: Prog
     progress("stage 5/6: crossover per run (w′), per condition, Wilcoxon rank-sum; Fourier coefficients and rho^2")
     comparisons = {s.model: compare_crossover(s, conditions) for s in summaries}
     statistics = {s.model: condition_statistics(s, conditions) for s in summaries}
+    truth_of = lambda key: np.array([t[key] for t in runs.truth])
     truth_stats = {c: {"n": int(np.sum(np.asarray(conditions) == c)),
-                       "wc_mean": float(truth_wc[np.asarray(conditions) == c].mean())}
+                       **{f"{key}_mean": float(truth_of(key)[np.asarray(conditions) == c].mean())
+                          for key in ("wc", "tau_e", "phase_margin_deg")}}
                    for c in dict.fromkeys(conditions)}
     from pvid_jax.analysis import compare_conditions
 
     truth_p = compare_conditions(truth_wc, conditions)["p"]
     rows = []
     for c in dict.fromkeys(conditions):
-        row = [c, truth_stats[c]["n"], truth_stats[c]["wc_mean"]]
+        row = [c, truth_stats[c]["n"], truth_stats[c]["wc_mean"], truth_stats[c]["tau_e_mean"]]
         for s in summaries:
             st = statistics[s.model][c]
             row += [f"{st['wc_mean']:.3f} ± {st['wc_std']:.3f}", st["tau_e_mean"]]
         row.append(report.SEED_RESULTS["entry8_mean_crossover_rad_s"].get(c))
         rows.append(row)
-    p_row = ["Wilcoxon p", "", truth_p]
+    p_row = ["Wilcoxon p", "", truth_p, ""]
     for s in summaries:
         p_row += [comparisons[s.model]["p"] if comparisons[s.model] else None, ""]
     p_row.append(report.SEED_RESULTS["crossover_difference_wilcoxon_p"])
     rows.append(p_row)
-    header = ["condition", "n", "true wc"]
+    header = ["condition", "n", "true wc", "true tau_e"]
     for s in summaries:
         short = "ARX" + s.model.split(":")[1] if s.method == "arx" else "OE"
         header += [f"{short} wc mean ± std", f"{short} tau_e"]
@@ -735,7 +738,8 @@ def reproduce(out: Path, *, seed: int = 0, with_oe: bool = False, progress: Prog
                     + ("  (–: a run of this condition lacks that sine)" if not np.all(np.isfinite(r)) else ""))
         say()
     results["crossover"] = {
-        "truth": {"per_condition": truth_stats, "wilcoxon_p": truth_p, "wc": truth_wc},
+        "truth": {"per_condition": truth_stats, "wilcoxon_p": truth_p, "wc": truth_wc, "tau_e": truth_of("tau_e"),
+                  "phase_margin_deg": truth_of("phase_margin_deg")},
         **{s.model: {"per_condition": statistics[s.model], "comparison": comparisons[s.model],
                      "wc": s.wc, "phase_margin_deg": s.phase_margin_deg, "tau_e": s.tau_e} for s in summaries},
     }
@@ -769,7 +773,10 @@ def reproduce(out: Path, *, seed: int = 0, with_oe: bool = False, progress: Prog
     sections.append(report.Section(
         "Crossover frequency by condition",
         text="Crossover of each run's open loop read through w′ (ARX) or of the continuous model (output error); "
-             "simulation truth beside; Wilcoxon rank-sum test between the conditions.",
+             "simulation truth beside, wc and tau_e; Wilcoxon rank-sum test between the conditions. The remnant "
+             "and gusts of these runs bias the ARX delays (entry 8's tau_e falls short of the truth, entry 5's "
+             "exceeds it; on the noise-free seed loop entry 8 gives the true tau_e): compare each tau_e with "
+             "the true one, not only with the seed's.",
         preformatted=crossover_text))
     sections.append(report.Section("Bode plots of the campaign (Figs. 11-14)", figures=campaign_figures))
     sections.append(report.Section("Crossover plot, output-error Bode plots and time histories",

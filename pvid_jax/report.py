@@ -19,6 +19,7 @@ import json
 import math
 import os
 import tempfile
+import urllib.parse
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -439,12 +440,15 @@ def table3_summary(coefficients: Mapping, conditions: Sequence[str]) -> dict:
     """Means and sample standard deviations of ARX coefficients per condition (Table 3).
 
     Args:
-        coefficients: ``{entry: {"a": [runs, na], "b": [runs, nb], "bias": [runs]}}``.
+        coefficients: ``{entry: {"a": [runs, na], "b": [runs, nb], "bias": [runs]}}``, with
+            optionally ``"converged": [runs]`` bool: runs whose fit did not converge (their
+            coefficients not determined) are left out, as are runs with non-finite ones.
         conditions: the condition label of each run, ``[runs]``.
 
     Returns:
-        ``{entry: {condition: {"n", "mean": {"a", "b", "B"}, "std": {"a", "b", "B"}}}}``,
-        conditions in order of first appearance; the std uses ddof=1 (NaN for one run).
+        ``{entry: {condition: {"n", "left_out", "mean": {"a", "b", "B"}, "std": {"a", "b", "B"}}}}``,
+        n the runs averaged and left_out the others, conditions in order of first
+        appearance; the std uses ddof=1 (NaN for one run).
     """
     conditions = list(conditions)
     order = list(dict.fromkeys(conditions))
@@ -454,13 +458,15 @@ def table3_summary(coefficients: Mapping, conditions: Sequence[str]) -> dict:
         a = np.asarray(coef["a"], float).reshape(len(conditions), -1)
         b = np.asarray(coef["b"], float).reshape(len(conditions), -1)
         bias = np.asarray(coef["bias"], float).reshape(len(conditions))
+        usable = np.asarray(coef.get("converged", np.ones(len(conditions), bool)), bool)
+        usable = usable & np.all(np.isfinite(a), axis=1) & np.all(np.isfinite(b), axis=1) & np.isfinite(bias)
         summary[entry] = {}
         for name in order:
-            rows = labels == name
+            rows = (labels == name) & usable
             n = int(rows.sum())
             std = (lambda x: np.std(x, axis=0, ddof=1)) if n > 1 else (lambda x: np.full(np.shape(x)[1:], np.nan))
             summary[entry][name] = {
-                "n": n,
+                "n": n, "left_out": int(np.sum(labels == name)) - n,
                 "mean": {"a": a[rows].mean(0).tolist(), "b": b[rows].mean(0).tolist(), "B": float(bias[rows].mean())},
                 "std": {"a": np.atleast_1d(std(a[rows])).tolist(), "b": np.atleast_1d(std(b[rows])).tolist(),
                         "B": float(std(bias[rows][:, None])[0])},
@@ -636,6 +642,8 @@ def to_jsonable(value):
         return value
     if isinstance(value, Path):
         return str(value)
+    if hasattr(value, "__array__"):  # a JAX array, say: its numbers, not its repr
+        return to_jsonable(np.asarray(value))
     return str(value)
 
 
@@ -726,7 +734,7 @@ def write_html_report(directory, *, title: str, sections: Sequence[Section], res
             parts.append(f"<pre>{html.escape(section.preformatted)}</pre>")
         parts.extend(section.tables)
         for name, caption in section.figures:
-            src = html.escape(name, quote=True)
+            src = html.escape(urllib.parse.quote(name), quote=True)  # '#' or '%' in a file name
             parts.append(f'<figure><a href="{src}"><img src="{src}" alt="{html.escape(caption, quote=True)}"></a>'
                          f"<figcaption>{html.escape(caption)}</figcaption></figure>")
     parts.append('<p><a href="results.json">results.json</a>: every number of this report.</p>')

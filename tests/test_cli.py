@@ -192,7 +192,12 @@ def test_reproduce_crossover_and_wilcoxon_against_independent_references(reprodu
     assert p < 0.01 and scipy.stats.ranksums(truth[labels == "3g"], truth[labels == "level"]).pvalue < 0.01
     true_means = results["crossover"]["truth"]["per_condition"]
     assert true_means["3g"]["wc_mean"] == pytest.approx(truth[labels == "3g"].mean(), rel=1e-9)
-    assert re.search(rf"3g\s+33\s+{truth[labels == '3g'].mean():.4g}\s", result.stdout)
+    true_tau_e = np.array([t["tau_e"] for t in runs.truth])  # beside the fits' tau_e, which noise biases
+    for key in ("tau_e", "phase_margin_deg"):
+        expected = np.mean([t[key] for t, c in zip(runs.truth, labels) if c == "level"])
+        assert true_means["level"][f"{key}_mean"] == pytest.approx(expected, rel=1e-9)
+    assert re.search(rf"3g\s+33\s+{truth[labels == '3g'].mean():.4g}\s+{true_tau_e[labels == '3g'].mean():.4g}\s",
+                     result.stdout)
 
 
 def test_reproduce_table3_and_fourier_frequencies(reproduced, campaign_truth):

@@ -224,6 +224,16 @@ def test_table3_summary_matches_numpy_and_layout():
     np.testing.assert_allclose(stats["mean"]["a"], a[level].mean(0))
     np.testing.assert_allclose(stats["std"]["b"], b[level].std(0, ddof=1))
     assert stats["std"]["B"] == pytest.approx(bias[level].std(ddof=1))
+    # a run whose fit did not converge, and one with NaN coefficients, are left out, not averaged
+    # in (a rank-deficient run's b = 0 pulled the means down by a third)
+    converged = np.ones(8, bool)
+    converged[5] = False
+    a_nan = a.copy()
+    a_nan[6, 0] = np.nan
+    kept = level & converged & (np.arange(8) != 6)
+    partial = report.table3_summary({8: {"a": a_nan, "b": b, "bias": bias, "converged": converged}}, conditions)
+    assert (partial[8]["level"]["n"], partial[8]["level"]["left_out"]) == (1, 2)
+    np.testing.assert_allclose(partial[8]["level"]["mean"]["b"], b[kept].mean(0))
     text = report.format_table3(summary, reference={8: report.SEED_TABLE3[8]})
     lines = text.splitlines()
     # a row of means then a row of (std), as in the seed: a1 mean of 3g first, the seed's 1.28 beside it
@@ -284,6 +294,15 @@ def test_write_html_report_references_every_png(tmp_path):
         assert image.shape[:2] == (height, width) and 300 <= width <= 2500 and 300 <= height <= 2500
         assert image.std() > 0.01  # not blank
     assert json.loads((tmp_path / "results.json").read_text()) == {"wc": 1.8}
+    # a '#' or '%' in a figure's name is URL-encoded in the links (it read as a fragment, or a bad escape)
+    report.save_figure(figure, tmp_path / "run#1 100%.png")
+    page = report.write_html_report(tmp_path, title="pvid", sections=[report.Section(
+        "s", figures=[("run#1 100%.png", "odd name")])], results={}).read_text()
+    assert 'src="run%231%20100%25.png"' in page
+    # a JAX array's numbers in the JSON, not its repr
+    import jax.numpy as jnp
+
+    assert report.to_jsonable({"x": jnp.array([1.0, jnp.nan])}) == {"x": [1.0, None]}
     with pytest.raises(FileNotFoundError, match="missing.png"):
         report.write_html_report(tmp_path, title="x", sections=[report.Section("s", figures=[("missing.png", "")])],
                                  results={})
