@@ -1,15 +1,21 @@
 """Float64 without touching the user's global JAX configuration.
 
 Near-integrator poles make the ARX normal equations and the matrix exponentials
-of the delay discretisation ill-conditioned in float32. Every public entry point
-of pvid_jax that runs JAX code does so inside :func:`float64`, a context that
-enables x64 for its own duration only and restores the caller's setting on exit.
+of the delay discretisation ill-conditioned in float32. The fits and their results'
+methods run their JAX code inside :func:`float64`, a context that enables x64 for its
+own duration only and restores the caller's setting on exit (the low-level ``delay``
+functions run in the caller's context and refuse float32).
 Results are returned as NumPy float64 arrays.
+
+Also the batch padding of the compiled programs, and the checks of counts and sample times
+that several modules share.
 """
 
 from __future__ import annotations
 
 import contextlib
+import math
+import numbers
 from collections.abc import Iterator
 
 import jax
@@ -26,6 +32,27 @@ def float64() -> Iterator[None]:
     """Run the enclosed JAX code in float64, leaving the global setting as it was."""
     with _enable_x64(True):
         yield
+
+
+def whole_number(value, least: int | None = None) -> bool:
+    """Whether value is a whole number (a Python or NumPy scalar or a 0-d array, not a bool),
+    at least ``least`` when given: the one test of every count and sample-number argument."""
+    if np.ndim(value) != 0:
+        return False
+    value = value.item() if hasattr(value, "item") else value  # NumPy and JAX scalars and 0-d arrays
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
+        return False
+    return value == int(value) and (least is None or value >= least)
+
+
+def check_dt(dt) -> None:
+    """Refuse a sample time that is not a finite real scalar > 0 (s)."""
+    try:
+        ok = np.ndim(dt) == 0 and np.isrealobj(dt) and bool(np.isfinite(dt) and dt > 0)
+    except TypeError:  # None, a string
+        ok = False
+    if not ok:
+        raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
 
 
 def padded_size(n: int) -> int:

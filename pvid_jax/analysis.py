@@ -59,7 +59,8 @@ def _check_grid(omega, response):
     omega = np.asarray(omega, dtype=np.float64)
     response = np.asarray(response, dtype=complex)
     if omega.ndim != 1 or response.shape[-1:] != omega.shape or omega.size < 2:
-        raise ValueError(f"omega must be [freqs] (>= 2) matching response [..., freqs]; got {omega.shape} and {response.shape}")
+        raise ValueError(f"omega must be [freqs] (>= 2) matching response [..., freqs]; got {omega.shape} and "
+                         f"{response.shape}")
     if not (np.all(omega > 0) and np.all(np.diff(omega) > 0)):
         raise ValueError("omega must be positive and strictly ascending (rad/s)")
     return omega, response
@@ -187,7 +188,8 @@ def fit_crossover_model(omega, response, *, band: tuple[float, float] | None = N
     fitted = inside & np.isfinite(response)  # [..., freqs]: NaN entries are absent frequencies
     count = fitted.sum(axis=-1)
     if np.any(count < 2):
-        raise ValueError(f"band {band!r} rad/s holds {count.min()} finite frequencies of {omega} in some row; need at least 2")
+        raise ValueError(f"band {band!r} rad/s holds {count.min()} finite frequencies of {omega} in some row; "
+                         "need at least 2")
     phase = np.where(fitted, _unwrapped_phase(response), 0.0)  # along the whole grid, then the band
     with np.errstate(divide="ignore", invalid="ignore"):
         log_magnitude = np.where(fitted, np.log(np.abs(response)), 0.0)

@@ -18,14 +18,13 @@ which equals G(e^{j Omega T}) with omega = (2/T) tan(Omega T/2) (Eq. 11).
 from __future__ import annotations
 
 import functools
-import numbers
 from dataclasses import dataclass
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pvid_jax._numerics import float64, on_padded_rows
+from pvid_jax._numerics import float64, on_padded_rows, whole_number
 from pvid_jax._uncertainty import information_criteria, profiled_log_likelihood
 from pvid_jax.runs import DataError, Runs
 from pvid_jax.sampled import table1, w_prime
@@ -142,8 +141,8 @@ class ArxFit:
             writes them) and B, in that order: the diagonal of s²·(XᵀX)⁻¹, s² the squared
             errors over n_rows less the coefficients (white equation errors assumed).
         rank: numerical rank of that observation matrix (singular values above
-            max(rows used, columns)·eps of the largest, as numpy.linalg.matrix_rank). Below ``n_estimated`` the input does not
-            excite the structure: the coefficients are then the minimum-norm solution, not
+            max(rows used, columns)·eps of the largest, as numpy.linalg.matrix_rank). Below
+            ``n_estimated`` the input does not excite the structure: the coefficients are then the minimum-norm solution, not
             determined by the data.
         residual_variance: mean square of the one-step prediction errors over the rows used
             (output units², the maximum-likelihood variance).
@@ -317,8 +316,7 @@ def fit_arx(runs: Runs, *, entry: int = 8, bias: bool = True, window: tuple[int,
         starts = None
         masks = mask[:, None, :]
     else:
-        if not (np.shape(window) == (2,) and all(isinstance(v, numbers.Real) and not isinstance(v, bool)
-                                                 and np.isfinite(v) and v == int(v) for v in window)):
+        if not (np.shape(window) == (2,) and all(whole_number(v) for v in window)):
             raise ValueError(f"window=(length, step) must be two whole numbers of samples; got {window!r}")
         length, step = (int(v) for v in window)
         if length - first <= n_params or step < 1 or length > runs.n_samples:

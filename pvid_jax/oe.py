@@ -24,7 +24,7 @@ import optimistix as optx
 
 from pvid_jax import _noise, _uncertainty
 from pvid_jax._linalg import cholesky_solve
-from pvid_jax._numerics import float64, on_padded_rows, padded_rows, padded_size
+from pvid_jax._numerics import float64, on_padded_rows, padded_rows, padded_size, whole_number
 from pvid_jax.analysis import first_crossing
 from pvid_jax.delay import DelayedDiscrete, discretize, forced_response, free_response, pade_coefficients, simulate
 from pvid_jax.models import Model, _forward, get_model
@@ -798,12 +798,6 @@ def _solve_sharded(starts, data, *, mesh, **settings):
     spec = jax.sharding.PartitionSpec("runs")
     body = functools.partial(_solve_lanes, **settings)
     return jax.shard_map(body, mesh=mesh, in_specs=(spec, spec), out_specs=spec, check_vma=False)(starts, data)
-
-
-def _whole_number(value, least: int) -> bool:
-    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not np.isfinite(value):
-        return False
-    return value == int(value) and value >= least
 
 
 def _plant_key(plant):
@@ -1823,11 +1817,11 @@ def fit_oe(
         raise ValueError(f"Unknown solver: {solver!r}. It needs to be one of {list(_SOLVERS)}")
     if not cost_tol > 0:
         raise ValueError(f"cost_tol must be > 0; got {cost_tol!r}")
-    for name, value, least in (("starts", starts, 1), ("max_steps", max_steps, 1), ("loop_pade_order", loop_pade_order, 1)):
-        if not _whole_number(value, least):
-            raise ValueError(f"{name} must be a whole number >= {least}; got {value!r}")
-    for name, value in (("runs_per_call", runs_per_call), ("threads", threads)):
-        if value is not None and not _whole_number(value, 1):
+    counts = {"starts": starts, "max_steps": max_steps, "loop_pade_order": loop_pade_order,
+              "runs_per_call": runs_per_call, "threads": threads}
+    for name, value in counts.items():
+        optional = name in ("runs_per_call", "threads")
+        if not (optional and value is None) and not whole_number(value, 1):
             raise ValueError(f"{name} must be a whole number >= 1; got {value!r}")
     if not (np.shape(delay_range) == (2,) and np.all(np.isfinite(np.asarray(delay_range, float)))
             and 0 < delay_range[0] <= delay_range[1]):

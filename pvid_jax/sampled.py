@@ -13,12 +13,13 @@ it maps to w' = j nu' with nu' = (2/T) tan(omega T / 2) (Eq. 11).
 
 from __future__ import annotations
 
-import numbers
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg
+
+from pvid_jax._numerics import check_dt, whole_number
 
 __all__ = [
     "TABLE1",
@@ -83,9 +84,8 @@ def zoh(num, den, dt: float, *, delay_samples: int = 0):
     """
     num = _as_poly(num, "num")
     den = _as_poly(den, "den")
-    _check_dt(dt)
-    if not (np.ndim(delay_samples) == 0 and isinstance(np.asarray(delay_samples).item(), numbers.Real)
-            and np.isfinite(delay_samples) and int(delay_samples) == delay_samples >= 0):
+    check_dt(dt)
+    if not whole_number(delay_samples, 0):
         raise ValueError(f"delay_samples must be a whole number >= 0, got {delay_samples!r}")
     if not np.any(den):
         raise ValueError("den is identically zero")
@@ -109,16 +109,6 @@ def zoh(num, den, dt: float, *, delay_samples: int = 0):
     return np.concatenate([np.zeros(d), numd]), np.concatenate([dend, np.zeros(d)])
 
 
-def _check_dt(dt):
-    """dt a finite real scalar > 0 (a Python or NumPy number, or a 0-d array)."""
-    try:
-        ok = np.ndim(dt) == 0 and np.isrealobj(dt) and bool(np.isfinite(dt) and dt > 0)
-    except TypeError:  # None, a string
-        ok = False
-    if not ok:
-        raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
-
-
 def w_prime(numd, dend, dt: float):
     """The w' transform (inverse Tustin) of G(z): substitute z = (1 + w T/2)/(1 - w T/2).
 
@@ -133,7 +123,7 @@ def w_prime(numd, dend, dt: float):
     """
     numd = _as_poly(numd, "numd")
     dend = _as_poly(dend, "dend")
-    _check_dt(dt)
+    check_dt(dt)
     n = max(len(numd), len(dend)) - 1
     numd = np.concatenate([np.zeros(n + 1 - len(numd)), numd])
     dend = np.concatenate([np.zeros(n + 1 - len(dend)), dend])
@@ -159,7 +149,7 @@ def w_prime(numd, dend, dt: float):
 
 def w_prime_frequency(omega, dt: float):
     """nu' = (2/T) tan(omega T / 2) in rad/s (Eq. 11), the w'-plane frequency of omega (rad/s)."""
-    _check_dt(dt)
+    check_dt(dt)
     omega = np.asarray(omega, dtype=np.float64)
     return (2.0 / dt) * np.tan(omega * dt / 2.0)
 

@@ -15,6 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import minimize
 
+from pvid_jax._numerics import check_dt
+
 __all__ = [
     "TABLE2",
     "TABLE2_RUN_LENGTH",
@@ -391,8 +393,7 @@ def detect_frequencies(
     x = np.asarray(x, dtype=np.float64)
     if x.ndim != 1 or x.size < 8:
         raise ValueError(f"x must be one record [samples] with >= 8 samples, got shape {x.shape}")
-    if not (np.isfinite(dt) and dt > 0):
-        raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+    check_dt(dt)
     if not np.all(np.isfinite(x)):
         k = int(np.argmin(np.isfinite(x)))
         raise ValueError(f"x must be finite, but sample {k} (t = {k * dt:.6g} s) is {float(x[k])!r}")
