@@ -93,6 +93,36 @@ def parse_coefficients(text: str, option: str) -> np.ndarray:
     return values
 
 
+def parse_frequencies(text: str) -> np.ndarray:
+    """--frequencies 'W1,W2,...' in rad/s, or '... hz' in Hz -> rad/s; a UsageError otherwise."""
+    body = str(text).strip()
+    hz = body.lower().endswith("hz")
+    body = body[:-2] if hz else body.removesuffix("rad/s").removesuffix("rad/S")
+    try:
+        values = np.array([float(v) for v in body.strip().replace(";", ",").split(",")], dtype=float)
+    except ValueError:
+        values = np.array([np.nan])
+    if not np.all(np.isfinite(values) & (values > 0)):
+        raise UsageError(f"--frequencies {text!r}: give the forcing's sine frequencies as positive numbers separated "
+                         "by commas, in rad/s (e.g. 0.5,1.2,3.1) or in Hz with a final 'hz' (e.g. 0.1,0.15,0.25hz)")
+    return values * (2 * np.pi) if hz else values
+
+
+def parse_window(text: str) -> tuple[float, float | None]:
+    """--window 'START:STOP' or 'START:' (s from each run's first sample) -> (start, stop or None)."""
+    start_text, colon, stop_text = str(text).partition(":")
+    try:
+        start = float(start_text)
+        stop = float(stop_text) if stop_text.strip() else None
+    except ValueError:
+        colon = ""
+    if not colon or not math.isfinite(start) or start < 0 or (stop is not None and not (math.isfinite(stop)
+                                                                                       and stop > start)):
+        raise UsageError(f"--window {text!r}: give START:STOP in seconds from each run's first sample, "
+                         "0 <= START < STOP (e.g. 5:45), or START: for each run's end")
+    return start, stop
+
+
 def parse_plant(num_text, den_text):
     """(num, den) of the plant Yc from --plant-num/--plant-den, or None when neither is given."""
     if num_text is None and den_text is None:
@@ -169,6 +199,8 @@ class FitSummary:
             frequency (None for ARX, whose w' reading has no such limit). The statistics by
             condition, the Wilcoxon test and the crossover figure leave the others out.
         delay_identifiable: ``[runs]`` OEFit.delay_identifiable (None for ARX).
+        response_at: omega ``[runs, F]`` (rad/s, NaN allowed) -> the open-loop response there,
+            a row per run, as ``response`` is on the grid.
     """
 
     model: str
@@ -194,6 +226,7 @@ class FitSummary:
     bic: np.ndarray | None = None
     in_band: np.ndarray | None = None
     delay_identifiable: np.ndarray | None = None
+    response_at: object = None
 
     def determined(self, values) -> np.ndarray:
         """``values`` (wc, phase margin or tau_e per run) with NaN where the crossover is out of band."""
@@ -275,6 +308,12 @@ def fit_arx_summary(runs, *, entry: int, plant=None, omega=CURVE_OMEGA) -> FitSu
                 c = crossover_of(lambda w, m=model: m.frequency_response(w) * freqresp(plant[0], plant[1], w))
             wc[i], pm[i], tau_e[i] = c["wc"], c["phase_margin_deg"], c["tau_e"]
     response = open_loop_response(fit.frequency_response(omega), omega, plant)
+
+    def response_at(rows):
+        rows = np.asarray(rows, float)
+        model_response = np.stack([fit.model_for(i).frequency_response(rows[i]) for i in range(runs.n_runs)])
+        return open_loop_response(model_response, rows, plant)
+
     return FitSummary(
         model=f"arx:{entry}", method="arx", param_names=names, params=params, stderr=stderr,
         converged=converged, tau=np.full(runs.n_runs, np.nan), wc=wc, phase_margin_deg=pm, tau_e=tau_e,
@@ -282,7 +321,7 @@ def fit_arx_summary(runs, *, entry: int, plant=None, omega=CURVE_OMEGA) -> FitSu
         omega=np.asarray(omega), response=response,
         prediction=prediction, prediction_label=f"ARX entry {entry}, one-step prediction",
         messages=messages, coefficients={"a": fit.a, "b": fit.b, "bias": fit.bias, "converged": converged},
-        bic=np.asarray(bic, float),
+        bic=np.asarray(bic, float), response_at=response_at,
     )
 
 
@@ -322,7 +361,7 @@ def fit_oe_summary(runs, *, model: str, delay: str = "cubic", starts: int = 8, c
         response=fit.frequency_response(omega),  # the open loop: Yp·Yc with a plant
         prediction=fit.simulated[:, 0], prediction_label=f"output error ({model}), simulated",
         messages=messages, bic=np.asarray(fit.bic, float), in_band=crossover["in_band"],
-        delay_identifiable=np.asarray(fit.delay_identifiable, bool),
+        delay_identifiable=np.asarray(fit.delay_identifiable, bool), response_at=fit.frequency_response,
     )
 
 
@@ -399,6 +438,33 @@ def fourier_points(runs, *, max_frequency: float | None = None, frequencies=None
         output_coefficients=nan_where(result.output_coefficients),
         forcing_coefficients=nan_where(result.forcing_coefficients),
     )
+
+
+def _fourier_document(points: FourierPoints, summary: FitSummary, source: str):
+    """The JSON's "fourier" section and, per run, the median |difference| in dB and in deg
+    between the fitted open loop and the points, over the run's points."""
+    from pvid_jax import report
+
+    magnitude_db, phase_deg = report.magnitude_phase(points.ratio)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        difference = summary.response_at(points.omega) / points.ratio
+        db, deg = np.abs(20 * np.log10(np.abs(difference))), np.abs(np.degrees(np.angle(difference)))
+    have = np.isfinite(difference)
+    median = lambda x: np.array([np.median(row[ok]) if ok.any() else np.nan for row, ok in zip(x, have)])
+    section = {
+        "source": source,
+        "what": "ratio of the output's to the input's Fourier coefficients (Eqs. 2-4, least squares), times the "
+                "plant when one is given: the open loop, as the fitted curves; null where a run lacks a sine",
+        "frequencies_rad_s": points.omega, "magnitude_db": magnitude_db, "phase_deg": phase_deg,
+    }
+    return section, (median(db), median(deg))
+
+
+def _fourier_summary_line(points: FourierPoints, misfit, source: str) -> str:
+    n = np.sum(np.any(np.isfinite(points.omega), axis=0))
+    db, deg = (np.nanmedian(m) if np.isfinite(m).any() else np.nan for m in misfit)
+    return (f"Fourier points at {n} frequencies ({source}); the fitted open loop against them, the median over runs "
+            f"of each run's median |difference|: {db:.2f} dB, {deg:.1f} deg")
 
 
 def rho_squared(points: FourierPoints, rows) -> np.ndarray | None:
@@ -805,6 +871,7 @@ def _fit_settings(args, plant) -> dict:
         {"num": plant[0].tolist(), "den": plant[1].tolist()}, "closed_loop": args.closed_loop,
         "starts": args.starts, "allow_unconverged": args.allow_unconverged, "skip_bad": args.skip_bad,
         "json": args.json, "report": args.report, "time_histories": args.time_histories,
+        "frequencies": args.frequencies, "window": args.window,
     }
 
 
@@ -863,6 +930,8 @@ def fit_command(args) -> int:
     if args.closed_loop and model.startswith("arx:"):
         raise UsageError(f"--closed-loop applies to the output-error models, not to {model}")
     noise_model = _parse_noise_model(args.noise_model, model)
+    frequencies = None if args.frequencies is None else parse_frequencies(args.frequencies)
+    window = None if args.window is None else parse_window(args.window)
     if args.dt is not None and not (math.isfinite(args.dt) and args.dt > 0):
         raise UsageError(f"--dt {args.dt}: give the sample time as a positive number of seconds")
     data = args.data[0] if len(args.data) == 1 else list(args.data)
@@ -875,7 +944,11 @@ def fit_command(args) -> int:
         print(f"pvid fit: skipped {item.file}: {item.reason}", file=sys.stderr)
     if skipped:
         print(f"pvid fit: {len(skipped)} file(s) skipped (--skip-bad); {runs.n_runs} run(s) fitted", file=sys.stderr)
+    if window is not None:
+        runs = runs.between(*window)
     _check_run_lengths(runs, model, args.input, args.output)
+    # before the fit: a frequency a run cannot hold is refused without waiting for it
+    points = fourier_points(runs, frequencies=frequencies) if frequencies is not None or runs.forcing is not None else None
     long_batch = runs.n_runs > CHUNK
     if long_batch:
         progress(f"loaded {runs.n_runs} runs (dt = {runs.dt:.6g} s); fitting {model}")
@@ -897,13 +970,23 @@ def fit_command(args) -> int:
     }
     if comparison is not None:
         document["comparison"] = comparison
-    print(_fit_summary_text(summary, runs, statistics, comparison))
+    text = _fit_summary_text(summary, runs, statistics, comparison)
+    if points is not None:
+        # the points are ratios of the model's output to its input (Yp with a plant): drawn
+        # and compared as the open loop, like the fitted curves
+        points.ratio = open_loop_response(points.ratio, points.omega, plant)
+        document["fourier"], misfit = _fourier_document(points, summary, "given" if frequencies is not None else
+                                                        "detected in the forcing")
+        for record, db, deg in zip(document["runs"], *misfit):
+            record["fourier_misfit_db"], record["fourier_misfit_deg"] = db, deg
+        text += "\n" + _fourier_summary_line(points, misfit, document["fourier"]["source"])
+    print(text)
     if args.json:
         report.write_json_atomic(args.json, document)
         progress(f"wrote {args.json}") if long_batch else None
     if args.report:
-        fit_report(Path(args.report), summary, runs, document, plant=plant, progress=progress if long_batch else None,
-                   time_histories=args.time_histories)
+        fit_report(Path(args.report), summary, runs, document, points=points,
+                   progress=progress if long_batch else None, time_histories=args.time_histories)
         print(f"report: {Path(args.report) / 'index.html'}")
     if summary.in_band is not None and not summary.in_band.all():
         names = ", ".join(runs.names[i] for i in np.flatnonzero(~summary.in_band))
@@ -970,10 +1053,11 @@ TIME_HISTORIES = 100
 0.3 s each); the report says how many it drew."""
 
 
-def fit_report(directory: Path, summary: FitSummary, runs, document: dict, *, plant=None, progress=None,
+def fit_report(directory: Path, summary: FitSummary, runs, document: dict, *, points=None, progress=None,
                time_histories: int | None = TIME_HISTORIES):
-    """The --report folder: Bode per condition, crossover strip plot, time histories (of the first
-    ``time_histories`` runs; None: all), table, JSON."""
+    """The --report folder: Bode per condition (with the open-loop Fourier ``points``, if any),
+    crossover strip plot, time histories (of the first ``time_histories`` runs; None: all),
+    table, JSON."""
     from pvid_jax import report
 
     directory.mkdir(parents=True, exist_ok=True)
@@ -981,14 +1065,10 @@ def fit_report(directory: Path, summary: FitSummary, runs, document: dict, *, pl
         old.unlink()
     if progress:
         progress("writing the report")
-    points = fourier_points(runs) if runs.forcing is not None else None
-    if points is not None and plant is not None:
-        # the points are model-output ratios (e.g. Yp); draw the open loop Yp Yc like the curves
-        points.ratio = open_loop_response(points.ratio, points.omega, plant)
     top = float(min(np.pi / runs.dt, CURVE_OMEGA[-1]))
     high = top if points is None else float(min(top, max(2 * np.nanmax(points.omega), 1.0)))
     omega_range = (float(CURVE_OMEGA[0]) if points is None else max(CURVE_OMEGA[0], 0.5 * np.nanmin(points.omega)), high)
-    what = "open loop Yp·Yc (model × plant)" if plant is not None else "fitted model"
+    what = "open loop Yp·Yc (model × plant)" if document["settings"]["plant"] is not None else "fitted model"
     bode = condition_bode_figures(directory, [summary], runs, points=points, crossover_from=summary, prefix="bode",
                                   title=what, omega_range=omega_range)
     comparisons = {summary.model: document.get("comparison")}
@@ -1067,9 +1147,16 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("data", nargs="+", metavar="DATA", help="a folder, a glob or files (CSV, NPZ, MAT)")
     fit.add_argument("--input", required=True, metavar="EXPR", help="input column, or 'a - b' (e.g. 'ref - q')")
     fit.add_argument("--output", required=True, metavar="EXPR", help="output column, or 'a - b'")
-    fit.add_argument("--forcing", metavar="EXPR", help="forcing-function column (gives Fourier points)")
+    fit.add_argument("--forcing", metavar="EXPR", help="forcing-function column (gives Fourier points at the sines "
+                                                        "detected in it)")
+    fit.add_argument("--frequencies", metavar="W,...",
+                     help="the forcing's sine frequencies, rad/s (or Hz with a final 'hz'): Fourier points there, "
+                          "not at detected ones; no --forcing needed")
     fit.add_argument("--manifest", metavar="FILE", help="CSV with columns file,condition (default: the folder's runs.csv)")
     fit.add_argument("--columns", metavar="A,B,...", help="names for all columns, when the header is missing or short")
+    fit.add_argument("--window", metavar="START:STOP",
+                     help="fit (and take Fourier points over) only START <= t < STOP, in s from each run's first "
+                          "sample (e.g. 5:45); START: runs to each run's end")
     fit.add_argument("--dt", type=float, metavar="S", help="sample time in s when the files have no time column")
     fit.add_argument("--delimiter", metavar="SEP", help="comma, semicolon, tab or whitespace (default: detected)")
     fit.add_argument("--model", metavar="NAME",

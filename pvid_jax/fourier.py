@@ -94,7 +94,7 @@ def fourier_coefficients(runs: Runs, *, frequencies, method: str = "least-square
                 continue
             if not (0 < w < nyquist):
                 raise ValueError(
-                    f"run {runs.names[r]!r}: frequency {w!r} rad/s must be positive and below the "
+                    f"run {runs.names[r]!r}: frequency {float(w):.6g} rad/s must be positive and below the "
                     f"Nyquist frequency {nyquist:.6g} rad/s"
                 )
             cycles[r, i], segments[r, i] = whole_cycle_segment(w, lengths[r], runs.dt)

@@ -1294,10 +1294,11 @@ def _params_to_rows(model: Model, params: dict, xp=np):
 # Jitted per model (and plant): run eagerly, op by op, a first call compiled ~50 small programs.
 @functools.partial(jax.jit, static_argnames=("model",), compiler_options=_RUN_ONCE)
 def _responses(values, omega, *, model):
-    """H(jω)·e^{-jωτ} ``[runs, F]`` and its continuous phase (rad) for parameter rows ``[runs, P]``."""
-    one = lambda theta: (model.frequency_response(_rows_to_params(model, theta), omega),
-                         model.phase(_rows_to_params(model, theta), omega))
-    return jax.vmap(one)(values)
+    """H(jω)·e^{-jωτ} ``[runs, F]`` and its continuous phase (rad) for parameter rows ``[runs, P]``
+    at omega ``[F]`` (every run) or ``[runs, F]`` (a row per run)."""
+    one = lambda theta, w: (model.frequency_response(_rows_to_params(model, theta), w),
+                            model.phase(_rows_to_params(model, theta), w))
+    return jax.vmap(one, in_axes=(0, 0 if omega.ndim == 2 else None))(values, omega)
 
 
 @functools.partial(jax.jit, static_argnames=("model",), compiler_options=_RUN_ONCE)
@@ -1569,16 +1570,19 @@ class OEFit:
                            noise_C=self.noise_C[i], noise_D=self.noise_D[i])
 
     def frequency_response(self, omega, *, open_loop: bool = True) -> np.ndarray:
-        """``[runs, freqs]`` complex (absolute/rad) at omega (rad/s).
+        """``[runs, freqs]`` complex (absolute/rad) at omega (rad/s): ``[freqs]`` for every run,
+        or ``[runs, freqs]``, a row per run (NaN gives NaN, e.g. a sine a run lacks).
 
         open_loop=True: H(jω)·e^{-jωτ}·Yc(jω) (Yp·Yc when fitted with a plant); False: the
         fitted model H(jω)·e^{-jωτ} alone.
         """
         omega = np.atleast_1d(np.asarray(omega, float))
+        if omega.ndim > 2 or (omega.ndim == 2 and omega.shape[0] != self.n_runs):
+            raise ValueError(f"omega must be [freqs] or [runs = {self.n_runs}, freqs]; got shape {omega.shape}")
         values = _params_to_rows(self.model, self.params)
         with float64():
             h = np.asarray(_responses(jnp.asarray(values), jnp.asarray(omega), model=self.model)[0])
-        return h * _plant_response(self.plant, omega)[None] if open_loop else h
+        return h * _plant_response(self.plant, omega) if open_loop else h
 
     def bode(self, omega, *, open_loop: bool = True, corrected: bool = True) -> dict:
         """Magnitude and phase per run at omega (rad/s, > 0), with delta-method standard errors.

@@ -118,6 +118,38 @@ class Runs:
             truth=None if self.truth is None else tuple(self.truth[i] for i in idx),
         )
 
+    def between(self, start: float, stop: float | None = None) -> "Runs":
+        """Every run's samples with start <= t < stop, t = k·dt from the run's first sample.
+
+        ``stop`` None keeps each run to its end. For a task's steady part, e.g. the two
+        periods of the cphs2017 sum of sines after its 5 s ramp-in: ``between(5, 45)``. A run
+        that ends before ``stop`` is refused (naming it), not cut short.
+        """
+        start = float(start)
+        if not (np.isfinite(start) and start >= 0):
+            raise DataError(f"the window's start must be a time >= 0 s from each run's first sample; got {start!r}")
+        first = int(np.ceil(start / self.dt - 1e-9))
+        if stop is None:
+            ends = self.lengths
+        else:
+            stop = float(stop)
+            if not (np.isfinite(stop) and stop > start):
+                raise DataError(f"the window's stop must be a time after its start ({start:g} s); got {stop!r}")
+            ends = np.full(self.n_runs, int(np.ceil(stop / self.dt - 1e-9)))
+        for r in range(self.n_runs):
+            if ends[r] > self.lengths[r]:
+                raise DataError(f"run {self.names[r]!r} has {self.lengths[r]} samples ({self.lengths[r] * self.dt:.6g} "
+                                f"s), but the window {start:g}-{stop:g} s needs {ends[r]}; nothing is cut short: "
+                                "give a stop within every run, or none (to each run's end)")
+            if ends[r] <= first:
+                raise DataError(f"run {self.names[r]!r}: the window from {start:g} s holds none of its "
+                                f"{self.lengths[r]} samples ({self.lengths[r] * self.dt:.6g} s)")
+        keep = int(ends.max()) - first
+        mask = np.arange(keep) < (ends - first)[:, None]
+        pick = lambda a: None if a is None else a[:, first:first + keep]
+        return Runs(input=pick(self.input), output=pick(self.output), dt=self.dt, names=self.names,
+                    conditions=self.conditions, mask=mask, forcing=pick(self.forcing), truth=self.truth)
+
 
 def stack_runs(signals, *, dt, names, conditions, truth=None) -> Runs:
     """Stack runs of possibly unequal length into a padded, masked :class:`Runs`.

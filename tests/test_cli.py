@@ -315,10 +315,19 @@ def test_fit_output_error_crossover_model_recovers_analytic_truth(tmp_path):
         np.savetxt(tmp_path / name, np.column_stack([t, e, y]), delimiter=",", header="time,e,y", comments="",
                    fmt="%.12g")
     json_path = tmp_path / "oe.json"
+    given = ",".join(f"{w / (2 * np.pi):.12g}" for w in omega) + "hz"  # the sines, in Hz
     result = pvid("fit", tmp_path / "a.csv", tmp_path / "b.csv", "--input", "e", "--output", "y",
                   "--model", "crossover", "--starts", "2", "--json", json_path, "--report", tmp_path / "report",
-                  "--time-histories", "1")
+                  "--time-histories", "1", "--frequencies", given)
     assert result.returncode == 0, result.stderr
+    # the Fourier points at the given sines are wc/(j w) e^{-j w tau}, and so is the fit
+    fourier = json.loads(json_path.read_text())["fourier"]
+    assert fourier["source"] == "given"
+    for k, (wc, tau) in enumerate(truth.values()):
+        np.testing.assert_allclose(fourier["frequencies_rad_s"][k], omega, rtol=1e-11)
+        np.testing.assert_allclose(fourier["magnitude_db"][k], 20 * np.log10(wc / omega), atol=1e-6)
+        np.testing.assert_allclose(fourier["phase_deg"][k], -90 - np.degrees(omega * tau), atol=1e-5)
+    assert "Fourier points at 5 frequencies (given)" in result.stdout
     # the first run's time history, measured against the fit's simulated output, and the report says so
     assert sorted(p.name for p in (tmp_path / "report").glob("time_*.png")) == ["time_001_a.png"]
     assert "The first 1 of 2 runs" in (tmp_path / "report" / "index.html").read_text()
@@ -335,6 +344,7 @@ def test_fit_output_error_crossover_model_recovers_analytic_truth(tmp_path):
         assert record["crossover_in_band"] is True and record["wc"] < np.pi / dt  # below the Nyquist frequency
         assert record["delay_identifiable"] is True  # 0.2 and 0.3 s in exact data
         assert 99.0 < record["vaf"] <= 100.0  # percent, as for ARX
+        assert record["fourier_misfit_db"] < 0.01 and record["fourier_misfit_deg"] < 0.05  # measured 3e-6, 2e-4
     assert document["settings"]["starts"] == 2 and document["settings"]["model"] == "crossover"
     assert document["settings"]["noise_model"] == "arma:1,1"  # fit_oe's default, recorded
     # the library's information criterion, as fit_oe gives it for the same files and options
@@ -408,6 +418,23 @@ BAD_CASES = {
                              "--noise-model", "arma:x"],
                             "pvid fit: error: --noise-model 'arma:x' is unknown; give arma:P,Q or ar:P (whole "
                             "numbers, not both 0, e.g. arma:1,1), or none for plain output error"),
+    "window past a run's end": (["{clean}", "--input", "e", "--output", "beta", "--model", "arx:8",
+                                 "--window", "10:100"],
+                                "pvid fit: error: run 'clean.csv' has 1026 samples (85.5 s), but the window 10-100 s "
+                                "needs 1200; nothing is cut short: give a stop within every run, or none (to each "
+                                "run's end)"),
+    "window without a colon": (["{clean}", "--input", "e", "--output", "beta", "--model", "arx:8", "--window", "5"],
+                               "pvid fit: error: --window '5': give START:STOP in seconds from each run's first "
+                               "sample, 0 <= START < STOP (e.g. 5:45), or START: for each run's end"),
+    "frequency above Nyquist": (["{clean}", "--input", "e", "--output", "beta", "--model", "arx:8",
+                                 "--frequencies", "0.5,40"],
+                                "pvid fit: error: run 'clean.csv': frequency 40 rad/s must be positive and below "
+                                "the Nyquist frequency 37.6991 rad/s"),
+    "frequencies not numbers": (["{clean}", "--input", "e", "--output", "beta", "--model", "arx:8",
+                                 "--frequencies", "0.5,x"],
+                                "pvid fit: error: --frequencies '0.5,x': give the forcing's sine frequencies as "
+                                "positive numbers separated by commas, in rad/s (e.g. 0.5,1.2,3.1) or in Hz with a "
+                                "final 'hz' (e.g. 0.1,0.15,0.25hz)"),
     "rounded time": (["{rounded}", "--input", "e", "--output", "beta", "--model", "arx:8"],
                      "pvid fit: error: rounded.csv: column 'time' (time) is not uniform: the step to sample 194 "
                      "(line 196) is 0.084 s, 0.8 % from the mean step 0.0833336585 s (allowed 0.1 %); resample "
@@ -535,6 +562,33 @@ def test_fit_real_recordings(cphs_dir, tmp_path, kind):
         # the non-parametric reference of the README: measured within 12 %
         reference = _fourier_crossover(data, plant, FO_PRIMES if kind == "fo" else SO_PRIMES)
         assert record["wc"] == pytest.approx(reference, rel=0.2)
+    # the README's non-parametric reference from the command itself: the two steady periods
+    # (--window) and the excited sines (--frequencies, Hz); the points are U/E times the plant
+    primes = FO_PRIMES if kind == "fo" else SO_PRIMES
+    result = pvid("fit", *files, "--input", "ref - q", "--output", "inp", "--columns", columns, "--plant-num", "1",
+                  "--plant-den", plant_den, "--model", "arx:8", "--json", json_path, "--window", "5:45",
+                  "--frequencies", ",".join(f"{0.05 * p:.2f}" for p in primes) + "hz")
+    assert result.returncode == 0, result.stderr
+    document = json.loads(json_path.read_text())
+    omega = 2 * np.pi * 0.05 * primes
+    from pvid_jax import fit_arx, load_runs
+
+    steady_runs = load_runs(files, input="ref - q", output="inp", columns=columns).between(5, 45)
+    fitted = fit_arx(steady_runs, entry=8).frequency_response(omega) * plant(1j * omega)  # w' reading
+    for k, (record, path) in enumerate(zip(document["runs"], files)):
+        data = np.loadtxt(path, delimiter=",", comments="#")
+        t, e, u = data[:, 0], data[:, 2] - data[:, 5], data[:, 3]
+        steady = (t >= 5 - 1e-9) & (t < 45 - 1e-9)
+        assert record["samples"] == steady.sum() == 2400
+        ratio = np.fft.rfft(u[steady])[2 * primes] / np.fft.rfft(e[steady])[2 * primes] * plant(1j * omega)
+        points = 10 ** (np.array(document["fourier"]["magnitude_db"][k]) / 20) * np.exp(
+            1j * np.radians(document["fourier"]["phase_deg"][k]))
+        np.testing.assert_allclose(points, ratio, rtol=1e-9)
+        difference = fitted[k] / ratio
+        assert record["fourier_misfit_db"] == pytest.approx(np.median(np.abs(20 * np.log10(np.abs(difference)))))
+        assert record["fourier_misfit_deg"] == pytest.approx(np.median(np.abs(np.degrees(np.angle(difference)))))
+        if kind == "fo":  # ARX entry 8 follows the fo points (measured 0.46-1.74 dB, 2.3-8.9 deg), not the so ones
+            assert record["fourier_misfit_db"] < 3.0 and record["fourier_misfit_deg"] < 20.0
 
 
 def test_fit_real_so_file_without_columns_names_the_fix(cphs_dir):

@@ -7,7 +7,7 @@ import pytest
 import scipy.io
 
 from pvid_jax.loading import MIN_SAMPLES, SkippedFile, SkippedFilesWarning, load_runs, load_runs_report
-from pvid_jax.runs import DataError, Runs
+from pvid_jax.runs import DataError, Runs, stack_runs
 
 DT = 0.02  # s
 N = 64
@@ -708,3 +708,27 @@ def test_runs_refuse_a_mask_with_a_hole_and_a_non_finite_real_sample():
     runs = Runs(mask=padded, **{**base, "input": padding})
     assert runs.lengths.tolist() == [50, 40]
     assert np.all(runs.input[1, 40:] == u[1, 39])  # padding becomes the last real value, as stack_runs pads
+
+
+def test_a_time_window_keeps_exactly_its_samples_and_refuses_what_a_run_lacks():
+    # Runs.between(start, stop): samples k with start <= k dt < stop, against NumPy slicing
+    rng = np.random.default_rng(3)
+    long, short = rng.standard_normal((3, 40)), rng.standard_normal((3, 25))
+    runs = stack_runs([dict(input=x[0], output=x[1], forcing=x[2]) for x in (long, short)], dt=0.25,
+                      names=["long", "short"], conditions=["a", "b"])
+    window = runs.between(1.0, 5.1)  # k = 4 .. 20
+    for column, k in (("input", 0), ("output", 1), ("forcing", 2)):
+        np.testing.assert_array_equal(getattr(window, column), np.stack([long[k, 4:21], short[k, 4:21]]))
+    assert window.dt == 0.25 and window.names == ("long", "short") and window.conditions == ("a", "b")
+    to_end = runs.between(2.0)  # each run to its own end: k = 8 .. 39 and 8 .. 24
+    np.testing.assert_array_equal(to_end.lengths, [32, 17])
+    np.testing.assert_array_equal(to_end.output[1, :17], short[1, 8:])
+    np.testing.assert_array_equal(to_end.select([1]).input, runs.select([1]).input[:, 8:])
+    with pytest.raises(DataError, match=r"run 'short' has 25 samples \(6\.25 s\), but the window 1-7 s needs 28"):
+        runs.between(1.0, 7.0)  # not cut short silently
+    with pytest.raises(DataError, match="run 'short': the window from 6.25 s holds none of its 25 samples"):
+        runs.between(6.25)
+    with pytest.raises(DataError, match="stop must be a time after its start"):
+        runs.between(3.0, 3.0)
+    with pytest.raises(DataError, match="start must be a time >= 0"):
+        runs.between(-1.0, 3.0)
