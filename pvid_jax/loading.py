@@ -361,7 +361,8 @@ def _select_glob(pattern: str) -> _Selection:
     if not files and not spreadsheets:
         raise DataError(f"{pattern}: no .csv, .tsv, .npz or .mat files match this pattern")
     root = _common_root(files + spreadsheets)
-    selection = _Selection(files, root, manifests[0] if len(manifests) == 1 else None, [], is_folder=False)
+    _one_manifest(manifests, pattern)
+    selection = _Selection(files, root, manifests[0] if manifests else None, [], is_folder=False)
     selection.problems = [(selection.display(m), _spreadsheet_reason(m)) for m in spreadsheets]
     return selection
 
@@ -383,7 +384,8 @@ def _select_list(paths: list, text_given: list) -> _Selection:
     if not files:
         raise DataError(f"{', '.join(text_given)}: no data files given ({MANIFEST_NAME} is a manifest, never a run); "
                         "give the folder or its data files")
-    selection = _Selection([], root, manifests[0] if len(manifests) == 1 else None, problems, is_folder=False)
+    _one_manifest(manifests, ", ".join(text_given))
+    selection = _Selection([], root, manifests[0] if manifests else None, problems, is_folder=False)
     for p in files:
         name = selection.display(p) if p.exists() else os.fspath(p)
         if not p.exists():
@@ -397,6 +399,14 @@ def _select_list(paths: list, text_given: list) -> _Selection:
         else:
             selection.files.append(p)
     return selection
+
+
+def _one_manifest(manifests: list, given: str):
+    """Several manifests in one selection would each name only some of the runs: refused."""
+    if len(manifests) > 1:
+        raise DataError(f"{given}: {len(manifests)} manifests ({', '.join(m.as_posix() for m in manifests)}) are "
+                        "among the files; each would give conditions to only some runs: merge them into one and "
+                        "pass it as manifest=, or load each folder alone")
 
 
 def _spreadsheet_reason(p: Path) -> str:
@@ -444,6 +454,10 @@ def _read_manifest(manifest_path: Path) -> list:
     for line_no, row in rows[1:]:
         if not any(cell.strip() for cell in row):
             continue
+        if any(cell.strip() for cell in row[len(header):]):
+            raise DataError(f"{shown}: line {line_no} has {len(row)} cells but the header has {len(header)}; "
+                            "a condition (or file name) holding the separator must be quoted, e.g. "
+                            '"gain 1, delay 0.1"')
         file = row[file_col].strip() if file_col < len(row) else ""
         condition = row[cond_col].strip() if cond_col < len(row) else ""
         if not file:
@@ -740,15 +754,17 @@ def _agree_on_dt(loaded, dt):
     if not loaded or dt is not None:
         return loaded, [], dt
     values = np.array([item[3] for item in loaded])
-    # counts[i] = #{j: |v_i - v_j| <= tol·v_j}, i.e. v_j in [v_i/(1 + tol), v_i/(1 - tol)]: sorted, not N²
+    # the largest group whose whole spread, largest over smallest, is within DT_AGREEMENT (every
+    # pair of kept runs agrees, not only each with one of them); the earliest such group on a tie
     ordered = np.sort(values)
-    counts = (np.searchsorted(ordered, values / (1 - DT_AGREEMENT), side="right")
-              - np.searchsorted(ordered, values / (1 + DT_AGREEMENT), side="left"))
-    reference = int(np.argmax(counts))  # first of the largest group
-    keep = np.abs(values[reference] - values) <= DT_AGREEMENT * values
+    ends = np.searchsorted(ordered, ordered * (1 + DT_AGREEMENT), side="right")
+    low = ordered[int(np.argmax(ends - np.arange(ordered.size)))]
+    keep = (values >= low) & (values <= low * (1 + DT_AGREEMENT))
+    reference = int(np.flatnonzero(keep)[0])
     ref_name, ref_dt = loaded[reference][0], values[reference]
     problems = [SkippedFile(item[0], f"sample time {item[3]:.9g} s differs from {ref_dt:.9g} s of {ref_name} "
-                                     f"(and {int(counts[reference]) - 1} other run(s)); all runs must share one "
+                                     f"(and {int(keep.sum()) - 1} other run(s)) by more than "
+                                     f"{100 * DT_AGREEMENT:g} % across the batch; all runs must share one "
                                      "sample time: load them separately or resample")
                 for item, k in zip(loaded, keep) if not k]
     kept = [item for item, k in zip(loaded, keep) if k]
@@ -823,7 +839,9 @@ def _read_text(file: Path, name: str, column_names, sep):
 
     first = rows[0]
     header_source = None
-    if any(cell and not _is_number(cell, decimal_comma) for cell in first):
+    cells = [cell for cell in first if cell]
+    # a header when most of its cells are not numbers: a data row with one 'NA' is still data
+    if 2 * sum(not _is_number(cell, decimal_comma) for cell in cells) > len(cells):
         header, header_source = first, (numbers[0], content[0][1].strip())
         rows, numbers = rows[1:], numbers[1:]
     elif comment_above is not None:
@@ -867,6 +885,11 @@ def _read_text(file: Path, name: str, column_names, sep):
         names = list(header)
         while names and not names[-1]:
             names.pop()
+        if len(names) > raw_width:
+            raise DataError(
+                f"{name}: the header (line {header_source[0]}: {header_source[1]!r}) has {len(names)} names but the "
+                f"rows have {raw_width} values (line {first_data_line}); columns are never shifted or dropped: check "
+                f"the delimiter, or pass columns= with {raw_width} names")
         unnamed = [j for j in range(content_width) if j >= len(names) or not names[j]]
         if unnamed:
             where = f"line {header_source[0]}: {header_source[1]!r}"

@@ -732,3 +732,61 @@ def test_a_time_window_keeps_exactly_its_samples_and_refuses_what_a_run_lacks():
         runs.between(3.0, 3.0)
     with pytest.raises(DataError, match="start must be a time >= 0"):
         runs.between(-1.0, 3.0)
+
+
+def test_a_header_longer_than_the_rows_is_refused_not_shifted(tmp_path):
+    # a whitespace header "time (s) u y r" splits into 5 names over 4 values: u used to load y's column
+    signals = make_signals()
+    lines = ["time (s) u y r"] + [" ".join(repr(float(v)) for v in row) for row in zip(*signals.values())]
+    write(tmp_path / "spaced.txt", "\n".join(lines) + "\n")
+    with pytest.raises(DataError, match=r"spaced\.txt: the header \(line 1: 'time \(s\) u y r'\) has 5 names but "
+                                        r"the rows have 4 values \(line 2\); columns are never shifted"):
+        load_one(tmp_path / "spaced.txt", delimiter=" ")
+    text = csv_text(signals).replace("time,u,y,r", "index,time,u,y,r")
+    write(tmp_path / "indexed.csv", text)
+    with pytest.raises(DataError, match="has 5 names but the rows have 4 values"):
+        load_one(tmp_path / "indexed.csv")
+
+
+def test_a_first_row_with_one_text_cell_is_data_not_a_header(tmp_path):
+    # "NA" in an unused column of the first row made it a header: columns= then dropped sample 0
+    signals = make_signals()
+    lines = csv_text(signals, header="comment").splitlines()
+    lines[3] = lines[3].rsplit(",", 1)[0] + ",NA"  # the first data row's r
+    write(tmp_path / "na.csv", "\n".join(lines) + "\n")
+    for columns in (None, "time,u,y,r"):
+        runs = load_runs(tmp_path / "na.csv", input="u", output="y", columns=columns)
+        assert runs.lengths.tolist() == [N]
+        np.testing.assert_array_equal(runs.input[0], signals["u"])
+
+
+def test_several_manifests_in_one_selection_are_refused(tmp_path):
+    for folder, condition in (("dp", "fast"), ("ef", "slow")):
+        (tmp_path / folder).mkdir()
+        write(tmp_path / folder / "run1.csv", csv_text(make_signals()))
+        write(tmp_path / folder / "runs.csv", f"file,condition\nrun1.csv,{condition}\n")
+    assert load_one(tmp_path / "dp").conditions == ("fast",)
+    with pytest.raises(DataError, match=r"2 manifests \(.*dp/runs\.csv, .*ef/runs\.csv\) are among the files"):
+        load_one(str(tmp_path / "*" / "*.csv"))  # the conditions were dropped without a word
+
+
+def test_a_manifest_row_wider_than_its_header_is_refused(tmp_path):
+    for name in ("a.csv", "b.csv"):
+        write(tmp_path / name, csv_text(make_signals()))
+    write(tmp_path / "runs.csv", "file,condition\na.csv,gain 1, delay 0.1\nb.csv,gain 1, delay 0.3\n")
+    with pytest.raises(DataError, match="line 2 has 3 cells but the header has 2; .* must be quoted"):
+        load_one(tmp_path)  # both used to be condition 'gain 1'
+    write(tmp_path / "runs.csv", 'file,condition\na.csv,"gain 1, delay 0.1"\nb.csv,"gain 1, delay 0.3"\n')
+    assert load_one(tmp_path).conditions == ("gain 1, delay 0.1", "gain 1, delay 0.3")
+
+
+def test_every_pair_of_runs_kept_shares_the_sample_time(tmp_path):
+    # steps 0.01, 0.0100095, 0.010019: each of the outer two is within 0.1 % of the middle one,
+    # but not of each other (0.19 %), and all three used to be accepted together
+    for name, step in (("a.csv", 0.01), ("b.csv", 0.0100095), ("c.csv", 0.010019)):
+        signals = make_signals()
+        signals["time"] = np.arange(N) * step
+        write(tmp_path / name, csv_text(signals))
+    with pytest.raises(DataError, match=r"c\.csv: sample time 0\.010019 s differs from 0\.01 s of a\.csv \(and 1 "
+                                        r"other run\(s\)\) by more than 0\.1 %"):
+        load_one(tmp_path)
