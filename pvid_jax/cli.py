@@ -948,7 +948,9 @@ def fit_command(args) -> int:
         runs = runs.between(*window)
     _check_run_lengths(runs, model, args.input, args.output)
     # before the fit: a frequency a run cannot hold is refused without waiting for it
-    points = fourier_points(runs, frequencies=frequencies) if frequencies is not None or runs.forcing is not None else None
+    points = None
+    if frequencies is not None or runs.forcing is not None:
+        points = fourier_points(runs, frequencies=frequencies)
     long_batch = runs.n_runs > CHUNK
     if long_batch:
         progress(f"loaded {runs.n_runs} runs (dt = {runs.dt:.6g} s); fitting {model}")

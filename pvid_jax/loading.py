@@ -548,9 +548,22 @@ def _load_file(file: Path, name: str, roles: dict, column_names, sep, dt):
         table = _read_text(file, name, column_names, sep)
 
     time_index = _find_time_column(table)
+    terms_of = {role: _resolve_expression(table, expr, role) for role, expr in roles.items()}
+    if table.n_samples is None:  # NPZ / MAT: the length of the variables used, which must agree
+        used = {index: f"{role} '{roles[role]}'" for role, terms in terms_of.items() for _, index in terms}
+        if time_index is not None:
+            used.setdefault(time_index, "time")
+        lengths = {index: len(table.values(index, role)) for index, role in used.items()}
+        first = next(iter(lengths))
+        for index, length in lengths.items():
+            if length != lengths[first]:
+                raise DataError(f"{name}: variable '{table.names[index]}' ({used[index]}) has {length} samples but "
+                                f"'{table.names[first]}' ({used[first]}) has {lengths[first]}; all signals of one "
+                                "run must have the same length")
+        table.n_samples = lengths[first]
     signals = {}
     for role, expr in roles.items():
-        terms = _resolve_expression(table, expr, role)
+        terms = terms_of[role]
         value = np.zeros(table.n_samples)
         for sign, index in terms:
             column = table.values(index, f"{role} '{expr}'")
@@ -836,6 +849,14 @@ def _read_text(file: Path, name: str, column_names, sep):
     numbers = [n for n, _ in content]
     # A decimal comma is only possible when the comma is not the separator.
     decimal_comma = sep != "," and any("," in cell for row in rows[:50] for cell in row)
+    if decimal_comma:  # unless the file also writes decimal points: then ',' may group thousands (1,017)
+        point = next(((k, cell) for k, row in enumerate(rows) for cell in row
+                      if "." in cell and _is_number(cell, False)), None)
+        if point is not None:
+            comma = next((k, cell) for k, row in enumerate(rows) for cell in row if "," in cell)
+            raise DataError(f"{name}: line {numbers[comma[0]]} writes {comma[1]!r} and line {numbers[point[0]]} "
+                            f"writes {point[1]!r}: the decimal mark is ambiguous (',' may group thousands); "
+                            "re-export the file with one decimal mark and no thousands separators")
 
     first = rows[0]
     header_source = None
@@ -995,18 +1016,8 @@ def _variables_table(name, variables: dict, column_names, kind: str):
 
     names = list(columns)
     arrays = [columns[n] for n in names]
-    lengths = {len(a) for a in arrays}
-    n_samples = max(lengths) if lengths else 0
-
-    def get(index: int, role: str) -> np.ndarray:
-        value = arrays[index]
-        if len(value) != n_samples:
-            longest = names[[len(a) for a in arrays].index(n_samples)]
-            raise DataError(f"{name}: variable '{names[index]}' ({role}) has {len(value)} samples but "
-                            f"'{longest}' has {n_samples}; all signals of one run must have the same length")
-        return value
-
-    return _Table(name, names, get, n_samples, dt=file_dt, others=others)
+    # n_samples None: set by the variables the run uses (an unused longer one is no problem)
+    return _Table(name, names, lambda index, role: arrays[index], None, dt=file_dt, others=others)
 
 
 def _read_npz(file: Path, name: str, column_names):

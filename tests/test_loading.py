@@ -790,3 +790,25 @@ def test_every_pair_of_runs_kept_shares_the_sample_time(tmp_path):
     with pytest.raises(DataError, match=r"c\.csv: sample time 0\.010019 s differs from 0\.01 s of a\.csv \(and 1 "
                                         r"other run\(s\)\) by more than 0\.1 %"):
         load_one(tmp_path)
+
+
+def test_an_unused_longer_npz_variable_is_no_problem_and_a_used_one_is_named(tmp_path):
+    signals = make_signals()
+    np.savez(tmp_path / "run.npz", **signals, raw_1khz=np.zeros(10 * N))  # used to refuse the file
+    runs = load_one(tmp_path / "run.npz")
+    np.testing.assert_array_equal(runs.output[0], signals["u"])
+    np.savez(tmp_path / "run.npz", **{**signals, "u": signals["u"][:-1]})
+    with pytest.raises(DataError, match=rf"variable 'u' \(output 'u'\) has {N - 1} samples but 'r' \(input 'r - y'\) "
+                                        rf"has {N}"):
+        load_one(tmp_path / "run.npz")
+
+
+def test_a_comma_beside_decimal_points_is_refused_as_ambiguous(tmp_path):
+    # tab-separated, decimal points, and a pixel count written 1,017: it loaded as 1.017
+    signals = make_signals()
+    lines = ["time\tu\ty\tr"] + [f"{float(t)!r}\t{float(u)!r}\t{float(y)!r}\t{1017 + k:,}" for k, (t, u, y) in
+                                 enumerate(zip(signals["time"], signals["u"], signals["y"]))]
+    write(tmp_path / "px.tsv", "\n".join(lines) + "\n")
+    with pytest.raises(DataError, match=r"px\.tsv: line 2 writes '1,017' and line 2 writes '0\.0': the decimal mark "
+                                        "is ambiguous"):
+        load_one(tmp_path / "px.tsv")
