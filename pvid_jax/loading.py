@@ -438,7 +438,7 @@ def _read_manifest(manifest_path: Path) -> list:
     if not manifest_path.is_file():
         raise DataError(f"{shown}: manifest not found; check the manifest path")
     text = _decode(manifest_path.read_bytes())
-    numbered = [(i, line) for i, line in enumerate(text.splitlines(), 1)
+    numbered = [(i, line) for i, line in enumerate(_lines(text), 1)
                 if line.strip() and not line.lstrip().startswith("#")]
     if not numbered:
         raise DataError(f"{shown}: the manifest is empty; it needs a header 'file,condition' and one line per run")
@@ -791,10 +791,17 @@ def _agree_on_dt(loaded, dt):
 def _decode(raw: bytes) -> str:
     if raw.startswith((b"\xff\xfe", b"\xfe\xff")):
         return raw.decode("utf-16")
-    try:
-        return raw.decode("utf-8-sig")
-    except UnicodeDecodeError:
-        return raw.decode("latin-1")
+    for encoding in ("utf-8-sig", "cp1252"):  # cp1252: Windows' (its 0x85 is '…', not a line end)
+        try:
+            return raw.decode(encoding)
+        except UnicodeDecodeError:
+            pass
+    return raw.decode("latin-1")
+
+
+def _lines(text: str) -> list:
+    """Lines ended by \\n, \\r\\n or \\r only (str.splitlines also ends them at U+0085, U+2028, ...)."""
+    return re.split(r"\r\n|\r|\n", text.removesuffix("\n").removesuffix("\r"))
 
 
 def _detect_delimiter(line: str) -> str:
@@ -828,7 +835,7 @@ def _read_text(file: Path, name: str, column_names, sep):
         text = _decode(file.read_bytes())
     except OSError as err:
         raise DataError(f"{name}: cannot be read ({err.strerror or err})") from None
-    lines = text.splitlines()
+    lines = _lines(text)
     content = []  # (line number, text) of lines that are not comments or blank
     comment_above = None  # the last comment line before the first content line
     for number, line in enumerate(lines, 1):

@@ -812,3 +812,13 @@ def test_a_comma_beside_decimal_points_is_refused_as_ambiguous(tmp_path):
     with pytest.raises(DataError, match=r"px\.tsv: line 2 writes '1,017' and line 2 writes '0\.0': the decimal mark "
                                         "is ambiguous"):
         load_one(tmp_path / "px.tsv")
+
+
+def test_a_windows_encoded_comment_is_read_as_such(tmp_path):
+    # cp1252's '…' is byte 0x85, which Latin-1 reads as U+0085, a line end to str.splitlines:
+    # the header line was split and the columns named "see", "notes"
+    signals = make_signals()
+    text = csv_text(signals, header="comment").replace("# recorded by a test", "# pilot 49 – run 3… see notes")
+    write(tmp_path / "win.csv", text, encoding="cp1252")
+    runs = load_one(tmp_path / "win.csv")
+    np.testing.assert_array_equal(runs.output[0], signals["u"])
