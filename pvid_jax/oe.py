@@ -337,7 +337,7 @@ def _linearization(z, data, cfg: _Config):
     first = 1 if cfg.gain_is_linear else 0
     channels_of = lambda x: _channels(jnp.concatenate([z_model[:first], x]), data, cfg, forward_only=True)
     arrays, d_arrays, lag = _forward_mode(channels_of, z_model[first:], 0, has_aux=True)
-    t, Phi = _system(z, data, cfg, discs=_discs(arrays, lag))[:2]
+    t, Phi, targets, bases = _system(z, data, cfg, discs=_discs(arrays, lag))
     gram_solve = _gram_solver(Phi, cfg.ridge, cfg.static)
     beta = gram_solve(Phi.T @ t)
     errors_of = lambda a: _errors_at(_discs(a, lag), data, cfg, beta)
@@ -350,7 +350,26 @@ def _linearization(z, data, cfg: _Config):
     if z_noise.shape[0]:
         whiten = lambda x: jnp.concatenate([_whitened(cfg, x, e[:, None], data, c)[:, 0] for c, e in enumerate(errors)])
         d_error = jnp.concatenate([d_model, _forward_mode(whiten, z_noise, 1)[1]], axis=1)
+        errors = _simulation_errors(targets, bases, data, cfg)
     return t - Phi @ beta, _projected_jacobian(Phi, gram_solve, d_error), beta, errors
+
+
+def _simulation_errors(targets, bases, data, cfg: _Config):
+    """y - ŷ ``[channels, N]`` with the initial state and biases that fit y best in simulation:
+    least squares (each channel over its rms) of the targets y - forced response on the
+    free-response and bias columns ``bases`` (:func:`_system`).
+
+    Those minimise the whitened errors: under a noise model that nearly integrates a constant
+    offset costs almost nothing there, so they are barely determined (a bias of 2.7e11 on a
+    run of rms 27 was seen), and so would ŷ, VAF and R² be. MATLAB's compare fits the initial
+    state for the simulation likewise. Without a noise model the two are the same."""
+    scaled = lambda x, c: x * (data["weight"] / data["scale"][c]).reshape((-1,) + (1,) * (x.ndim - 1))
+    columns = jnp.concatenate([scaled(b, c) for c, b in enumerate(bases)])
+    # a mode removed (wn -> 1e8) leaves its states' columns zero over the fitted samples, which
+    # the whitening's memory hides: guarded like a static gain's placeholder (coefficient 0)
+    solve = _least_squares(columns, cfg.ridge, static=True)
+    beta = solve(jnp.concatenate([scaled(t, c) for c, t in enumerate(targets)]))
+    return jnp.stack([t - b @ beta for t, b in zip(targets, bases)])
 
 
 def _residual(z, data, cfg):
@@ -1488,8 +1507,12 @@ class OEFit:
         vaf: ``[runs]`` variance accounted for, 1 - var(y - ŷ)/var(y), ŷ the simulated output.
         r2: ``[runs]`` 1 - Σ(y - ŷ)²/Σy² (the seed's Eq. 14 form) of the simulated output.
         simulated: ``[runs, channels, samples]`` ŷ, the fitted model's simulated measured
-            channels (from the fitted initial state, bias included, no noise model: what vaf
-            and r2 compare with y), NaN past each run's length. Channel 0 is the output; a
+            channels (no noise model; what vaf and r2 compare with y), NaN over the burn-in
+            (``settings["burn_in_samples"]``: not fitted, since the input before the record
+            is unknown) and past each run's length. Its initial state and biases are those that fit y best in simulation
+            (least squares, as MATLAB's compare estimates them); with a noise model they differ
+            from ``x0`` and ``bias``, which minimise the whitened errors and, where the noise
+            model nearly integrates, are barely determined. Channel 0 is the output; a
             closed-loop fit with a plant also simulates the error (channel 1, as
             ``runs.input``).
         whiteness_p: ``[runs]`` residual analysis: the Ljung-Box p-value of the whitened
@@ -1518,7 +1541,8 @@ class OEFit:
             + n_estimated·log(residuals) (Schwarz). Lower is better; they compare fits of the
             same runs and samples (the same ``burn_in``, hold and measured channels) with
             different models or noise models, run by run (README, "Choosing a model").
-        x0: ``[runs, n]`` initial state; bias: ``[runs, channels]`` output bias.
+        x0: ``[runs, n]`` initial state; bias: ``[runs, channels]`` output bias: the
+            estimator's, which minimise the whitened errors (see ``simulated``).
         noise_C, noise_D: ``[runs, q+1]``, ``[runs, p+1]`` monic noise polynomials (q^-1).
         names, conditions: per run. settings: the options used.
     """
@@ -1975,8 +1999,9 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
     n_states = beta.shape[1] - channels
     n_estimated = z_best.shape[1] + n_linear
     aic, bic = _uncertainty.information_criteria(log_likelihood, n_estimated, channels * n_used)
-    past_end = np.arange(n_samples)[None, None, :] >= runs.lengths[:, None, None]
-    simulated = np.where(past_end, np.nan, data["y"] - simulation_error)
+    k = np.arange(n_samples)[None, None, :]
+    unfitted = (k >= runs.lengths[:, None, None]) | (k < settings["burn_in_samples"])
+    simulated = np.where(unfitted, np.nan, data["y"] - simulation_error)
     return OEFit(
         model=model, plant=cfg.plant, params=physical, tau=tau, converged=converged,
         result=tuple(_RESULT_NAMES[c] for c in code_best), n_steps=np.asarray(steps), cost=cost_best,

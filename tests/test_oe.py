@@ -176,6 +176,24 @@ def test_fractional_delay_recovered_and_batch_equals_single():
     np.testing.assert_allclose(alone.params["wc"][0], batch.params["wc"][1], rtol=1e-9)
 
 
+def test_the_simulated_output_fits_its_initial_state_and_bias_to_the_output():
+    # A random walk on y: the ARMA(1,1) noise model nearly integrates (d -> -1), where a constant
+    # offset costs the whitened errors almost nothing and the estimator's bias is barely fixed.
+    # fit.simulated takes the initial state and bias that fit y in simulation (least squares),
+    # so its errors over the fitted samples have mean 0 (the bias column) and R² >= VAF.
+    # Before, from the estimator's: mean errors +0.06 and -2.9, R² 0.30 against VAF 0.97.
+    runs = crossover_runs(2.0, 0.2, seeds=[1, 2])
+    walk = np.cumsum(np.random.default_rng(5).normal(scale=0.05, size=runs.output.shape), axis=1)
+    runs = Runs(input=runs.input, output=runs.output + walk, dt=runs.dt, names=runs.names, conditions=runs.conditions)
+    fit = fit_oe(runs, model="crossover", starts=2)
+    assert np.all(fit.noise_D[:, 1] < -0.95)  # the noise model nearly integrates
+    fitted = slice(fit.settings["burn_in_samples"], -2)  # burn-in and the cubic hold's look-ahead
+    errors = runs.output[:, fitted] - fit.simulated[:, 0, fitted]
+    np.testing.assert_allclose(errors.mean(axis=1), 0.0, atol=1e-6 * runs.output.std())
+    assert np.all(fit.r2 >= fit.vaf - 1e-9) and np.all(fit.vaf > 0.95)
+    assert np.all(np.isnan(fit.simulated[:, :, : fit.settings["burn_in_samples"]]))  # not fitted
+
+
 def test_delay_identifiability_flag():
     # A 2.5-sample delay is identified; a zero delay (the truth here) is driven to the bound and flagged.
     runs = crossover_runs(2.0, 0.2083, seeds=[4, 5])
