@@ -229,8 +229,9 @@ class FitSummary:
     response_at: object = None
 
     def determined(self, values) -> np.ndarray:
-        """``values`` (wc, phase margin or tau_e per run) with NaN where the crossover is out of band."""
-        values = np.asarray(values, float)
+        """``values`` (wc, phase margin or tau_e per run) with NaN where the fit did not converge
+        or the crossover is out of band: what the statistics and the Wilcoxon test may use."""
+        values = np.where(self.converged, np.asarray(values, float), np.nan)
         return values if self.in_band is None else np.where(self.in_band, values, np.nan)
 
 
@@ -489,10 +490,12 @@ def rho_squared(points: FourierPoints, rows) -> np.ndarray | None:
 
 def condition_statistics(summary: FitSummary, conditions) -> dict:
     """Per condition: n, mean and sample std of wc (rad/s), phase margin (deg), tau_e (s), tau (s),
-    VAF and R², and how many runs have no crossover (none below the Nyquist frequency for an
-    output-error fit: those are left out of the crossover's statistics)."""
+    VAF and R² over the runs that converged, how many did not (``n_not_converged``), and how
+    many of those that did have no crossover (none below the Nyquist frequency for an
+    output-error fit: left out of the crossover's statistics)."""
     labels = np.asarray(conditions, dtype=object)
     wc = summary.determined(summary.wc)
+    converged = np.asarray(summary.converged, bool)
     out = {}
     for name in dict.fromkeys(conditions):
         rows = labels == name
@@ -500,11 +503,12 @@ def condition_statistics(summary: FitSummary, conditions) -> dict:
         for key, values in (("wc", wc), ("phase_margin_deg", summary.determined(summary.phase_margin_deg)),
                             ("tau_e", summary.determined(summary.tau_e)), ("tau", summary.tau), ("vaf", summary.vaf),
                             ("r2", summary.r2)):
-            v = np.asarray(values, float)[rows]
+            v = np.asarray(values, float)[rows & converged]
             v = v[np.isfinite(v)]
             entry[f"{key}_mean"] = float(v.mean()) if v.size else float("nan")
             entry[f"{key}_std"] = float(v.std(ddof=1)) if v.size > 1 else float("nan")
-        entry["n_without_crossover"] = int(np.sum(~np.isfinite(wc[rows])))
+        entry["n_not_converged"] = int(np.sum(rows & ~converged))
+        entry["n_without_crossover"] = int(np.sum(~np.isfinite(wc[rows & converged])))
         out[name] = entry
     return out
 
@@ -530,6 +534,34 @@ def compare_crossover(summary: FitSummary, conditions) -> dict | None:
 
 
 # --------------------------------------------------------------------------- figures shared by both commands
+
+
+FIT_FIGURES = ("bode_*.png", "time_*.png", "crossover_by_condition.png")
+REPRODUCE_FIGURES = ("fig*.png", "bode_*.png", "time_*.png", "crossover_by_condition.png")
+"""The names of the figures each command writes: an earlier report's are replaced, any other
+PNG in the folder is left alone (and listed by the report under "Other figures")."""
+
+
+def _clear_figures(directory: Path, patterns):
+    for pattern in patterns:
+        for old in directory.glob(pattern):
+            old.unlink()
+
+
+def _check_output(path, option: str, *, folder: bool):
+    """Before any fitting: an output path that cannot be written is a usage error (exit 2)."""
+    if path is None:
+        return
+    path = Path(path)
+    if folder and path.exists() and not path.is_dir():
+        raise UsageError(f"{option} {path}: is a file, not a folder; give a folder for the report")
+    if not folder and path.is_dir():
+        raise UsageError(f"{option} {path}: is a folder; give a file name, e.g. {path / 'results.json'}")
+    parent = path if folder else path.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir() or not os.access(parent, os.W_OK):
+        raise UsageError(f"{option} {path}: cannot be written ({parent} is not a writable folder)")
 
 
 def _safe_name(text: str) -> str:
@@ -653,8 +685,7 @@ def reproduce(out: Path, *, seed: int = 0, with_oe: bool = False, progress: Prog
     say = lambda text="": print(text, file=stream, flush=True)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    for old in out.glob("*.png"):  # a report folder holds this run's figures only
-        old.unlink()
+    _clear_figures(out, REPRODUCE_FIGURES)
     results = {"seed_reported": report.SEED_RESULTS}
     sections = []
 
@@ -741,6 +772,8 @@ def reproduce(out: Path, *, seed: int = 0, with_oe: bool = False, progress: Prog
         try:
             oe_summary = fit_oe_summary(runs, model="precision-k/s", progress=progress, **_reproduce_oe_options())
             summaries.append(oe_summary)
+            if not oe_summary.converged.all():
+                results["oe_unconverged"] = [runs.names[i] for i in np.flatnonzero(~oe_summary.converged)]
         except Exception as error:  # the seed's own analysis is still written; the command then fails
             results["oe_error"] = f"{type(error).__name__}: {_one_line(error)}"
             progress(f"output-error fit failed, left out: {results['oe_error']}")
@@ -786,6 +819,9 @@ def reproduce(out: Path, *, seed: int = 0, with_oe: bool = False, progress: Prog
             say(f"{_summary_label(s)}: mean wc {statistics[s.model][a]['wc_mean']:.3f} ({a}) vs "
                 f"{statistics[s.model][b]['wc_mean']:.3f} ({b}) rad/s, Wilcoxon rank-sum p = {comp['p']:.2g}")
     say("seed (flight data, entry 8): 1.71 (3g) vs 1.18 (level) rad/s, p = 0.0075")
+    if "oe_unconverged" in results:
+        say(f"OE: {len(results['oe_unconverged'])} of {runs.n_runs} runs did not converge and are left out of the "
+            f"means and the test: {', '.join(results['oe_unconverged'])}")
     say()
 
     points = fourier_points(runs, max_frequency=10.0)
@@ -931,6 +967,8 @@ def fit_command(args) -> int:
         raise UsageError(f"--closed-loop applies to the output-error models, not to {model}")
     noise_model = _parse_noise_model(args.noise_model, model)
     frequencies = None if args.frequencies is None else parse_frequencies(args.frequencies)
+    _check_output(args.json, "--json", folder=False)
+    _check_output(args.report, "--report", folder=True)
     window = None if args.window is None else parse_window(args.window)
     if args.dt is not None and not (math.isfinite(args.dt) and args.dt > 0):
         raise UsageError(f"--dt {args.dt}: give the sample time as a positive number of seconds")
@@ -1063,8 +1101,7 @@ def fit_report(directory: Path, summary: FitSummary, runs, document: dict, *, po
     from pvid_jax import report
 
     directory.mkdir(parents=True, exist_ok=True)
-    for old in directory.glob("*.png"):
-        old.unlink()
+    _clear_figures(directory, FIT_FIGURES)
     if progress:
         progress("writing the report")
     top = float(min(np.pi / runs.dt, CURVE_OMEGA[-1]))
@@ -1095,7 +1132,7 @@ def fit_report(directory: Path, summary: FitSummary, runs, document: dict, *, po
         for k, name in enumerate(summary.param_names):
             row = [name]
             for c in dict.fromkeys(runs.conditions):
-                v = summary.params[labels == c, k]
+                v = summary.params[(labels == c) & summary.converged, k]
                 row.append(f"{v.mean():.4g} ({v.std(ddof=1):.3g})" if v.size > 1 else f"{v.mean():.4g}")
             rows.append(row)
         sections.append(report.Section("Parameters (Table 3 style)", tables=[report.format_table_html(header, rows)]))
@@ -1185,6 +1222,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def reproduce_command(args) -> int:
+    _check_output(args.out, "--out", folder=True)
     start = time.perf_counter()
     results = reproduce(Path(args.out), seed=args.seed, with_oe=args.oe, progress=Progress(not args.quiet))
     print(f"wrote {len(results['_figures'])} figures, index.html and results.json to {args.out} "
@@ -1192,6 +1230,10 @@ def reproduce_command(args) -> int:
     if "oe_error" in results:
         print(f"pvid reproduce: the output-error fit (--oe) failed and is not in the report: {results['oe_error']}",
               file=sys.stderr)
+        return EXIT_UNCONVERGED
+    if "oe_unconverged" in results:
+        print(f"pvid reproduce: {len(results['oe_unconverged'])} output-error fit(s) (--oe) did not converge (left "
+              f"out of the statistics): {', '.join(results['oe_unconverged'])}", file=sys.stderr)
         return EXIT_UNCONVERGED
     return EXIT_OK
 
@@ -1206,7 +1248,7 @@ def main(argv=None) -> int:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # NaN means of runs without a crossover
             return args.handler(args)
-    except (DataError, UsageError, FileNotFoundError, ValueError) as error:
+    except (DataError, UsageError, OSError, ValueError) as error:
         if os.environ.get("PVID_DEBUG"):
             raise
         print(f"pvid {args.command}: error: {_one_line(error)}", file=sys.stderr)

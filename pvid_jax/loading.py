@@ -341,6 +341,8 @@ def _select_folder(folder: Path) -> _Selection:
     files = [q for q in entries if q.is_file() and q.suffix.lower() in DATA_SUFFIXES and not _is_manifest_name(q)]
     problems = [(q.name, _spreadsheet_reason(q)) for q in entries
                 if q.is_file() and q.suffix.lower() in SPREADSHEET_SUFFIXES]
+    problems += [(q.name, f"a broken link (to {os.readlink(q)}, which does not exist); fix or remove it")
+                 for q in entries if q.is_symlink() and not q.exists() and q.suffix.lower() in DATA_SUFFIXES]
     manifest = next((q for q in entries if q.is_file() and _is_manifest_name(q)), None)
     if not files and not problems:
         subfolders = [q.name for q in entries if q.is_dir()

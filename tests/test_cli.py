@@ -637,6 +637,69 @@ def test_statistics_leave_out_crossovers_above_the_nyquist_frequency():
     assert comparison["p"] is None and comparison["n"] == [3, 0] and "no finite values" in comparison["reason"]
 
 
+def test_statistics_leave_out_runs_that_did_not_converge():
+    # runs 1 and 4 did not converge: not in the means (of every quantity), nor in the test
+    from pvid_jax.cli import FitSummary, compare_crossover, condition_statistics
+
+    wc = np.array([2.0, 9.0, 2.4, 1.5, 7.0, 1.7])
+    conditions = ("3g",) * 3 + ("level",) * 3
+    n = wc.size
+    converged = np.array([True, False, True, True, False, True])
+    summary = FitSummary(
+        model="precision-k/s", method="oe", param_names=["tau"], params=np.zeros((n, 1)), stderr=np.zeros((n, 1)),
+        converged=converged, tau=np.arange(n) * 0.1, wc=wc, phase_margin_deg=np.full(n, 40.0),
+        tau_e=np.full(n, 0.3), vaf=np.arange(n) * 10.0, r2=np.full(n, 0.9), whiteness_p=np.full(n, 0.5),
+        independence_p=np.full(n, 0.5), omega=np.ones(1), response=np.ones((n, 1)), prediction=np.zeros((n, 4)),
+        prediction_label="", in_band=np.ones(n, bool))
+    statistics = condition_statistics(summary, conditions)
+    assert statistics["3g"]["wc_mean"] == pytest.approx(2.2) and statistics["level"]["wc_mean"] == pytest.approx(1.6)
+    assert statistics["3g"]["tau_mean"] == pytest.approx(0.1) and statistics["level"]["vaf_mean"] == pytest.approx(40.0)
+    assert statistics["3g"]["n_not_converged"] == 1 and statistics["3g"]["n_without_crossover"] == 0
+    comparison = compare_crossover(summary, conditions)
+    reference = scipy.stats.ranksums([2.0, 2.4], [1.5, 1.7])
+    assert comparison["n"] == [2, 2] and comparison["p"] == pytest.approx(reference.pvalue)
+
+
+def test_reproduce_flags_output_error_fits_that_did_not_converge(tmp_path, monkeypatch, capsys):
+    # --oe once exited 0 with every OE fit unconverged, its means and Wilcoxon p in the report
+    from pvid_jax import cli
+
+    def unconverged(runs, **kwargs):  # the ARX summary, its run 0 marked not converged
+        summary = cli.fit_arx_summary(runs, entry=8)
+        summary.converged = summary.converged.copy()
+        summary.converged[0] = False
+        return summary
+
+    monkeypatch.setattr(cli, "fit_oe_summary", unconverged)
+    assert cli.main(["reproduce", "--out", str(tmp_path / "report"), "--oe", "--quiet"]) == 1
+    captured = capsys.readouterr()
+    assert "1 output-error fit(s) (--oe) did not converge" in captured.err
+    results = json.loads((tmp_path / "report" / "results.json").read_text())
+    assert results["oe_unconverged"] == [results["runs"][0]["name"]]
+
+
+def test_a_report_replaces_its_own_figures_only_and_bad_output_paths_stop_before_the_fit(tmp_path, campaign_folder):
+    from pvid_jax import cli
+
+    report_dir = tmp_path / "report"
+    report_dir.mkdir()
+    (report_dir / "my_plot.png").write_bytes(b"a figure of the user's")
+    (report_dir / "time_999_old.png").write_bytes(b"an earlier report's")
+    args = [str(campaign_folder), "--input", "e", "--output", "beta", "--model", "arx:8", "--time-histories", "0"]
+    result = pvid_in_process("fit", *args, "--report", report_dir)
+    assert result.returncode == 0, result.stderr
+    assert (report_dir / "my_plot.png").read_bytes() == b"a figure of the user's"  # used to be deleted
+    assert not (report_dir / "time_999_old.png").exists()
+    assert "my_plot.png" in (report_dir / "index.html").read_text()  # listed, not hidden
+    for option, target, expected in (
+            ("--json", report_dir, f"pvid fit: error: --json {report_dir}: is a folder"),
+            ("--report", report_dir / "my_plot.png", f"pvid fit: error: --report {report_dir / 'my_plot.png'}: is a "
+                                                    "file, not a folder")):
+        result = pvid_in_process("fit", *args, option, target)
+        assert result.returncode == 2 and result.stderr.startswith(expected) and result.stdout == ""
+    assert cli.main(["reproduce", "--out", str(report_dir / "my_plot.png"), "--quiet"]) == 2
+
+
 def test_reproduce_with_a_failing_output_error_fit_writes_the_rest_and_fails(tmp_path, monkeypatch, capsys):
     from pvid_jax import cli
 

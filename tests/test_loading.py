@@ -822,3 +822,10 @@ def test_a_windows_encoded_comment_is_read_as_such(tmp_path):
     write(tmp_path / "win.csv", text, encoding="cp1252")
     runs = load_one(tmp_path / "win.csv")
     np.testing.assert_array_equal(runs.output[0], signals["u"])
+
+
+def test_a_broken_link_in_a_folder_is_reported_not_dropped(tmp_path):
+    write(tmp_path / "a.csv", csv_text(make_signals()))
+    (tmp_path / "b.csv").symlink_to(tmp_path / "elsewhere" / "b.csv")
+    with pytest.raises(DataError, match=r"b\.csv: a broken link \(to .*elsewhere/b\.csv, which does not exist\)"):
+        load_one(tmp_path)  # used to load a.csv alone without a word
