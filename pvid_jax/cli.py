@@ -911,8 +911,11 @@ def _fit_settings(args, plant) -> dict:
     }
 
 
-def _check_run_lengths(runs, model: str, input_expr: str, output_expr: str):
-    """A run shorter than the model needs: one line naming the file and the columns."""
+def _why_not_fitted(runs, model: str, window, input_expr: str, output_expr: str) -> list:
+    """Per run, None or why it cannot be fitted: it lacks the --window, or is shorter than the
+    model needs (one line naming the file and the columns)."""
+    from pvid_jax.runs import DataError
+
     if model.startswith("arx:"):
         from pvid_jax.sampled import table1
 
@@ -921,10 +924,20 @@ def _check_run_lengths(runs, model: str, input_expr: str, output_expr: str):
         needed = max(structure.n_a, structure.n_b) + 2 * n_params
     else:
         needed = 64
-    for name, length in zip(runs.names, runs.lengths):
-        if length < needed:
-            raise UsageError(f"{name}: columns '{input_expr}' (input) and '{output_expr}' (output) have {int(length)} "
-                             f"samples; the model {model} needs at least {needed}. Give longer runs or a smaller model")
+    reasons = []
+    for i, name in enumerate(runs.names):
+        length = int(runs.lengths[i])
+        if window is not None:
+            try:
+                length = int(runs.select([i]).between(*window).lengths[0])
+            except DataError as error:
+                reasons.append(str(error))
+                continue
+        reasons.append(None if length >= needed else (
+            f"{name}: columns '{input_expr}' (input) and '{output_expr}' (output) have {length} samples"
+            f"{' in the window' if window is not None else ''}; the model {model} needs at least {needed}. Give "
+            "longer runs or a smaller model"))
+    return reasons
 
 
 def _parse_noise_model(text, model: str):
@@ -950,6 +963,7 @@ def _parse_noise_model(text, model: str):
 
 def fit_command(args) -> int:
     from pvid_jax import __version__, report
+    from pvid_jax.loading import SkippedFile as LoadSkipped
     from pvid_jax.loading import load_runs_report
     from pvid_jax.models import MODEL_NAMES
 
@@ -978,13 +992,19 @@ def fit_command(args) -> int:
         data, input=args.input, output=args.output, forcing=args.forcing, manifest=args.manifest,
         columns=args.columns, dt=args.dt, delimiter=args.delimiter, skip_bad=args.skip_bad)
     skipped = [type(item)(item.file, _option_names(item.reason)) for item in skipped]
+    reasons = _why_not_fitted(runs, model, window, args.input, args.output)
+    unfit = [i for i, reason in enumerate(reasons) if reason]
+    if unfit and (not args.skip_bad or len(unfit) == runs.n_runs):
+        raise UsageError(reasons[unfit[0]])
+    if unfit:
+        skipped += [LoadSkipped(runs.names[i], reasons[i].removeprefix(f"{runs.names[i]}: ")) for i in unfit]
+        runs = runs.select([i for i in range(runs.n_runs) if i not in unfit])
     for item in skipped:
         print(f"pvid fit: skipped {item.file}: {item.reason}", file=sys.stderr)
     if skipped:
         print(f"pvid fit: {len(skipped)} file(s) skipped (--skip-bad); {runs.n_runs} run(s) fitted", file=sys.stderr)
     if window is not None:
         runs = runs.between(*window)
-    _check_run_lengths(runs, model, args.input, args.output)
     # before the fit: a frequency a run cannot hold is refused without waiting for it
     points = None
     if frequencies is not None or runs.forcing is not None:

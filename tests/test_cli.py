@@ -637,6 +637,27 @@ def test_statistics_leave_out_crossovers_above_the_nyquist_frequency():
     assert comparison["p"] is None and comparison["n"] == [3, 0] and "no finite values" in comparison["reason"]
 
 
+def test_skip_bad_skips_a_run_that_lacks_the_window(campaign_folder, tmp_path):
+    folder = tmp_path / "window"
+    folder.mkdir()
+    for name in ("3g_01.csv", "level_01.csv"):
+        (folder / name).write_bytes((campaign_folder / name).read_bytes())
+    lines = (campaign_folder / "3g_02.csv").read_text().splitlines()
+    (folder / "3g_02.csv").write_text("\n".join(lines[:301]) + "\n")  # 300 samples, 25 s
+    json_path = tmp_path / "window.json"
+    args = ["fit", folder, "--input", "e", "--output", "beta", "--model", "arx:8", "--window", "0:30"]
+    result = pvid_in_process(*args, "--skip-bad", "--json", json_path)
+    assert result.returncode == 0, result.stderr
+    assert result.stderr.splitlines()[0] == ("pvid fit: skipped 3g_02.csv: run '3g_02.csv' has 300 samples (25 s), but "
+                                             "the window 0-30 s needs 360; nothing is cut short: give a stop within "
+                                             "every run, or none (to each run's end)")
+    document = json.loads(json_path.read_text())
+    assert [r["file"] for r in document["runs"]] == ["3g_01.csv", "level_01.csv"]
+    assert [r["samples"] for r in document["runs"]] == [360, 360] and document["skipped"][0]["file"] == "3g_02.csv"
+    result = pvid_in_process(*args)  # without --skip-bad: the one line, exit 2 (it stopped the batch either way)
+    assert result.returncode == 2 and result.stderr.startswith("pvid fit: error: run '3g_02.csv' has 300 samples")
+
+
 def test_statistics_leave_out_runs_that_did_not_converge():
     # runs 1 and 4 did not converge: not in the means (of every quantity), nor in the test
     from pvid_jax.cli import FitSummary, compare_crossover, condition_statistics
