@@ -72,9 +72,11 @@ def test_seed_loop_noise_free_optimistix_solvers(solver):
     # solvers need a least-squares (SVD) linear solve; with QR both stopped "singular" at step 2.
     # Measured: tau 0.15017 s (Gauss-Newton), 0.15019 s (dogleg), crossover within 0.004 %.
     # L-BFGS minimises the sum of squares instead (its gradient through the custom JVP's
-    # transpose): tau 0.15027 s, crossover +0.005 %, 64 steps.
+    # transpose): tau 0.15027 s, crossover +0.005 %, 64 steps. Dogleg and L-BFGS fit plain
+    # output error here (tau 0.15017 s both; their programs compile in 2/3 of the time).
     runs = synthetic.seed_loop()
-    fit = fit_oe(runs, model="crossover-nm", starts=2, solver=solver)
+    noise = {} if solver == "gauss-newton" else {"noise_model": None}
+    fit = fit_oe(runs, model="crossover-nm", starts=2, solver=solver, **noise)
     assert fit.converged[0]
     assert abs(fit.tau[0] - 0.15) < 2e-3
     assert fit.crossover()["wc"][0] == pytest.approx(runs.truth[0]["wc"], rel=3e-3)

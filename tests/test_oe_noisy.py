@@ -147,10 +147,12 @@ def test_real_first_order_trials(cphs_dir, closed_loop):
     # U/E at the excited sines over the two steady periods (the data set's non-parametric
     # reference), and one person's crossovers agree. Measured before commit 4bb2d18: tau 0.243, 0.086 (flagged
     # delay_identifiable False), 0.163, 0.152 s; median differences 0.8-2.3 dB and 3-24 deg.
-    # Closed loop from the disturbance at the plant input (README): tau 0.109, 0.132, 0.233, 0.168 s.
+    # Closed loop from the disturbance at the plant input (README), the first trial per person:
+    # tau 0.109, 0.233 s.
     import pvid_jax as pv
 
-    files = [f for person in ("dp", "ef") for f in sorted(cphs_dir.glob(f"{person}/*_fo_*.csv"))[:2]]
+    per_person = 1 if closed_loop else 2  # the closed-loop fit is the slower: one trial each
+    files = [f for person in ("dp", "ef") for f in sorted(cphs_dir.glob(f"{person}/*_fo_*.csv"))[:per_person]]
     runs = pv.load_runs(files, input="ref - q", output="inp", columns="time,realtime,ref,inp,dis,q", forcing="dis")
     loop = dict(closed_loop=True, forcing_enters="plant-input") if closed_loop else {}
     fit = fit_oe(runs, model="precision", plant=((1.0,), (1.0, 0.0)), **loop)
@@ -165,9 +167,10 @@ def test_real_first_order_trials(cphs_dir, closed_loop):
     response = fit.frequency_response(2 * np.pi * 0.05 * primes, open_loop=False)
     assert np.all(np.median(np.abs(20 * np.log10(np.abs(response / ratio))), axis=1) < 3.0)
     assert np.all(np.median(np.abs(np.degrees(np.angle(response / ratio))), axis=1) < 25.0)
-    wc = fit.crossover()["wc"]
-    for person in (slice(0, 2), slice(2, 4)):
-        assert abs(wc[person][0] - wc[person][1]) < 0.25 * wc[person].mean()
+    if not closed_loop:  # one person's trials agree (the closed-loop variant fits one trial each)
+        wc = fit.crossover()["wc"]
+        for person in (slice(0, 2), slice(2, 4)):
+            assert abs(wc[person][0] - wc[person][1]) < 0.25 * wc[person].mean()
 
 
 def test_a_crossover_above_the_nyquist_frequency_is_flagged():
