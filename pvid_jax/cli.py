@@ -668,6 +668,23 @@ def time_history_figures(directory: Path, summaries: list[FitSummary], runs, row
 # --------------------------------------------------------------------------- pvid reproduce
 
 
+def _truth_separation_text(truth_wc, truth_p: float, conditions) -> str:
+    """Why the simulated campaign's Wilcoxon p is far below the flight runs' 0.0075."""
+    from pvid_jax import synthetic
+
+    labels = np.asarray(conditions, dtype=object)
+    a, b = (np.asarray(truth_wc, float)[labels == c] for c in dict.fromkeys(conditions))
+    spread = f"{100 * synthetic.PARAMETER_SPREAD['wc']:.0f} %"
+    if a.min() > b.max() or b.min() > a.max():
+        how = (f"do not overlap between the conditions, so the truth itself separates them with p = {truth_p:.2g}, "
+               "the least a rank-sum test of these run counts can give")
+    else:
+        how = f"overlap a little between the conditions; the truth separates them with p = {truth_p:.2g}"
+    return (f"The simulated pilots' true crossovers, drawn with a spread of {spread} around the seed's condition "
+            f"means, {how}, against the flight runs' p = 0.0075: a fitted p this small follows from the simulation, not "
+            "from a sharper method.")
+
+
 def reproduce(out: Path, *, seed: int = 0, with_oe: bool = False, progress: Progress | None = None,
               stream=None) -> dict:
     """The seed's analysis on the embedded data; figures and report into ``out``; returns results.
@@ -878,7 +895,7 @@ def reproduce(out: Path, *, seed: int = 0, with_oe: bool = False, progress: Prog
              "simulation truth beside, wc and tau_e; Wilcoxon rank-sum test between the conditions. The remnant "
              "and gusts of these runs bias the ARX delays (entry 8's tau_e falls short of the truth, entry 5's "
              "exceeds it; on the noise-free seed loop entry 8 gives the true tau_e): compare each tau_e with "
-             "the true one, not only with the seed's.",
+             "the true one, not only with the seed's. " + _truth_separation_text(truth_wc, truth_p, conditions),
         preformatted=crossover_text))
     sections.append(report.Section("Bode plots of the campaign (Figs. 11-14)", figures=campaign_figures))
     sections.append(report.Section("Crossover plot, output-error Bode plots and time histories",

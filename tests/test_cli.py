@@ -185,6 +185,12 @@ def test_reproduce_crossover_and_wilcoxon_against_independent_references(reprodu
     p = scipy.stats.ranksums(ours[labels == "3g"], ours[labels == "level"]).pvalue
     assert results["crossover"]["arx:8"]["comparison"]["p"] == pytest.approx(p, rel=1e-9)
     assert p_printed == pytest.approx(p, rel=0.05)  # printed to 2 digits
+    # the report says why the truth's own p is so small: no true crossover of one condition
+    # falls among the other's, and scipy's p for that
+    assert truth[labels == "3g"].min() > truth[labels == "level"].max()
+    truth_p = scipy.stats.ranksums(truth[labels == "3g"], truth[labels == "level"]).pvalue
+    page = re.sub(r"\s+", " ", (out / "index.html").read_text())
+    assert f"do not overlap between the conditions, so the truth itself separates them with p = {truth_p:.2g}" in page
     # against the simulation truth: ARX least squares is biased by remnant and gusts
     # (measured: +12 % for 3g, 0 % for level), so 15 %; the conditions differ as in truth
     assert mean_3g == pytest.approx(truth[labels == "3g"].mean(), rel=0.15)
