@@ -881,6 +881,16 @@ def _read_text(file: Path, name: str, column_names, sep):
             header, header_source = candidate, comment_above
     if header_source is None:
         header = None
+    data_start = rows[0] if header_source is None or header_source is comment_above else None
+    if data_start is not None and len(rows) > 1:
+        # an empty cell every other row fills: a header of numbers (a pandas index: ",0,1") or a
+        # lost value; read as data, it would add a sample that is not one
+        filled = [j for j in range(len(data_start)) if not data_start[j]
+                  and all(j < len(row) and row[j] for row in rows[1:])]
+        if filled:
+            raise DataError(f"{name}: line {numbers[0]} ({content[0][1].strip()!r}) has no value in column "
+                            f"{filled[0] + 1}, which every other row fills: a header of numbers (e.g. a pandas "
+                            "index) or a lost value; delete the row or make it a # comment, or fill the value")
 
     # Rows of separators only at the end are spreadsheet leftovers.
     while rows and not any(rows[-1]):

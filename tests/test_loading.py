@@ -829,3 +829,18 @@ def test_a_broken_link_in_a_folder_is_reported_not_dropped(tmp_path):
     (tmp_path / "b.csv").symlink_to(tmp_path / "elsewhere" / "b.csv")
     with pytest.raises(DataError, match=r"b\.csv: a broken link \(to .*elsewhere/b\.csv, which does not exist\)"):
         load_one(tmp_path)  # used to load a.csv alone without a word
+
+
+def test_a_first_row_of_numbers_with_an_empty_cell_is_not_read_as_a_sample(tmp_path):
+    # pandas' DataFrame(array).to_csv() writes the header ",0,1,2" and an index column: with
+    # columns= and dt= that header was read as a sample 0 that is not one
+    signals = make_signals()
+    rows = [f"{k},{float(u)!r},{float(y)!r},{float(r)!r}"
+            for k, (u, y, r) in enumerate(zip(*(signals[c] for c in ("u", "y", "r"))))]
+    write(tmp_path / "frame.csv", ",0,1,2\n" + "\n".join(rows) + "\n")
+    with pytest.raises(DataError, match=r"frame\.csv: line 1 \(',0,1,2'\) has no value in column 1, which every "
+                                        "other row fills: a header of numbers"):
+        load_runs(tmp_path / "frame.csv", input="u", output="y", columns="index,u,y,r", dt=DT)
+    write(tmp_path / "frame.csv", "\n".join(rows) + "\n")  # the header row deleted: loads
+    runs = load_runs(tmp_path / "frame.csv", input="u", output="y", columns="index,u,y,r", dt=DT)
+    np.testing.assert_array_equal(runs.input[0], signals["u"])
