@@ -337,7 +337,7 @@ def _linearization(z, data, cfg: _Config):
     first = 1 if cfg.gain_is_linear else 0
     channels_of = lambda x: _channels(jnp.concatenate([z_model[:first], x]), data, cfg, forward_only=True)
     arrays, d_arrays, lag = _forward_mode(channels_of, z_model[first:], 0, has_aux=True)
-    t, Phi, targets, bases = _system(z, data, cfg, discs=_discs(arrays, lag))
+    t, Phi = _system(z, data, cfg, discs=_discs(arrays, lag))[:2]
     gram_solve = _gram_solver(Phi, cfg.ridge, cfg.static)
     beta = gram_solve(Phi.T @ t)
     errors_of = lambda a: _errors_at(_discs(a, lag), data, cfg, beta)
@@ -350,7 +350,6 @@ def _linearization(z, data, cfg: _Config):
     if z_noise.shape[0]:
         whiten = lambda x: jnp.concatenate([_whitened(cfg, x, e[:, None], data, c)[:, 0] for c, e in enumerate(errors)])
         d_error = jnp.concatenate([d_model, _forward_mode(whiten, z_noise, 1)[1]], axis=1)
-        errors = _simulation_errors(targets, bases, data, cfg)
     return t - Phi @ beta, _projected_jacobian(Phi, gram_solve, d_error), beta, errors
 
 
@@ -1026,6 +1025,17 @@ def _diagnose_batch(z, data, *, cfg):
     best start; this program is compiled only where it did not (another solver, or the Padé
     range check chose another start)."""
     return _chunked_map(lambda lane: _linearization(*lane, cfg), (z, data), lane_chunk(data["weight"].shape[-1]))
+
+
+@functools.partial(jax.jit, static_argnames=("cfg",), compiler_options=_RUN_ONCE)
+def _simulation_batch(z, data, *, cfg):
+    """:func:`_simulation_errors` ``[runs, channels, N]`` at each run's fitted z ``[runs, P]``:
+    once per fit, not in the solver's loop (there it made a linearisation about 30 % dearer)."""
+    def one(z_run, run_data):
+        _, _, targets, bases = _system(z_run, run_data, cfg)
+        return _simulation_errors(targets, bases, run_data, cfg)
+
+    return _chunked_map(lambda lane: one(*lane), (z, data), lane_chunk(data["weight"].shape[-1]))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1882,9 +1892,12 @@ def fit_oe(
     jobs = [_solver_signature(device_list, (runs.n_runs, int(starts), 2, cfg.n_params), data, runs_per_call,
                               **settings),
             (_physical_batch, (z_spec,), dict(model=cfg.model, noise=cfg.noise))]
+    z_runs = jax.ShapeDtypeStruct((runs.n_runs, cfg.n_params), np.float64)
     if solver != "lm":  # no best start kept by the solver: the diagnosis will be needed
-        jobs.append((_diagnose_batch, (jax.ShapeDtypeStruct((runs.n_runs, cfg.n_params), np.float64), data),
-                     dict(cfg=cfg)))
+        jobs.append((_diagnose_batch, (z_runs, data), dict(cfg=cfg)))
+    whitened = cfg.noise[1] + cfg.noise[2] > 0  # the simulation's x0 and bias then differ from the fit's
+    if whitened:
+        jobs.append((_simulation_batch, (z_runs, data), dict(cfg=cfg)))
     estimate = functools.partial(_initial_estimates, runs, cfg, init=init, starts=int(starts), delay_range=delay_range,
                                  init_entry=init_entry)
     # a given start is checked before anything compiles (a bad one left a compilation running)
@@ -1906,14 +1919,20 @@ def fit_oe(
         # The solver kept each run's best start with its linearisation, unless the Padé range
         # check chose another start or the solver was not the pool's.
         redo = (kept != best) & np.isfinite(cost_best) & np.all(np.isfinite(z_best), axis=1)
+        finite_z = np.where(np.isfinite(z_best), z_best, 0.0)
         if np.any(redo):
             for job in ready[2:]:
                 job.result()
             with float64():
-                again = _diagnose_batch(jnp.asarray(np.where(np.isfinite(z_best), z_best, 0.0)), data, cfg=cfg)
+                again = _diagnose_batch(jnp.asarray(finite_z), data, cfg=cfg)
             diagnosis = [np.where(redo.reshape((-1,) + (1,) * (d.ndim - 1)), np.asarray(a), d)
                          for d, a in zip(diagnosis, again)]
         residual, jac_z, beta, simulation_error = diagnosis
+        if whitened:
+            ready[-1].result()
+            with float64():
+                simulated = np.asarray(_simulation_batch(jnp.asarray(finite_z), data, cfg=cfg))
+            simulation_error = np.where(np.isfinite(simulation_error), simulated, simulation_error)
         ready[1].result()
     return _assemble(runs, cfg, data, z_best, cost_best, code_best, steps[rows, best], cost, start_converged, steps,
                      delays, converged,
