@@ -980,8 +980,7 @@ def _parse_noise_model(text, model: str):
 
 def fit_command(args) -> int:
     from pvid_jax import __version__, report
-    from pvid_jax.loading import SkippedFile as LoadSkipped
-    from pvid_jax.loading import load_runs_report
+    from pvid_jax.loading import SkippedFile, load_runs_report
     from pvid_jax.models import MODEL_NAMES
 
     model = args.model or _default_model(args)
@@ -1008,13 +1007,13 @@ def fit_command(args) -> int:
     runs, skipped = load_runs_report(
         data, input=args.input, output=args.output, forcing=args.forcing, manifest=args.manifest,
         columns=args.columns, dt=args.dt, delimiter=args.delimiter, skip_bad=args.skip_bad)
-    skipped = [type(item)(item.file, _option_names(item.reason)) for item in skipped]
+    skipped = [SkippedFile(item.file, _option_names(item.reason)) for item in skipped]
     reasons = _why_not_fitted(runs, model, window, args.input, args.output)
     unfit = [i for i, reason in enumerate(reasons) if reason]
     if unfit and (not args.skip_bad or len(unfit) == runs.n_runs):
         raise UsageError(reasons[unfit[0]])
     if unfit:
-        skipped += [LoadSkipped(runs.names[i], reasons[i].removeprefix(f"{runs.names[i]}: ")) for i in unfit]
+        skipped += [SkippedFile(runs.names[i], reasons[i].removeprefix(f"{runs.names[i]}: ")) for i in unfit]
         runs = runs.select([i for i in range(runs.n_runs) if i not in unfit])
     for item in skipped:
         print(f"pvid fit: skipped {item.file}: {item.reason}", file=sys.stderr)

@@ -871,7 +871,8 @@ def _read_text(file: Path, name: str, column_names, sep):
     header_source = None
     cells = [cell for cell in first if cell]
     # a header when most of its cells are not numbers: a data row with one 'NA' is still data
-    if 2 * sum(not _is_number(cell, decimal_comma) for cell in cells) > len(cells):
+    header_row = 2 * sum(not _is_number(cell, decimal_comma) for cell in cells) > len(cells)
+    if header_row:
         header, header_source = first, (numbers[0], content[0][1].strip())
         rows, numbers = rows[1:], numbers[1:]
     elif comment_above is not None:
@@ -881,12 +882,10 @@ def _read_text(file: Path, name: str, column_names, sep):
             header, header_source = candidate, comment_above
     if header_source is None:
         header = None
-    data_start = rows[0] if header_source is None or header_source is comment_above else None
-    if data_start is not None and len(rows) > 1:
+    if not header_row and len(rows) > 1:
         # an empty cell every other row fills: a header of numbers (a pandas index: ",0,1") or a
         # lost value; read as data, it would add a sample that is not one
-        filled = [j for j in range(len(data_start)) if not data_start[j]
-                  and all(j < len(row) and row[j] for row in rows[1:])]
+        filled = [j for j in range(len(first)) if not first[j] and all(j < len(row) and row[j] for row in rows[1:])]
         if filled:
             raise DataError(f"{name}: line {numbers[0]} ({content[0][1].strip()!r}) has no value in column "
                             f"{filled[0] + 1}, which every other row fills: a header of numbers (e.g. a pandas "
