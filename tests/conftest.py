@@ -18,6 +18,10 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
 else:
     _SESSION_CACHE = None
 
+# One BLAS thread per worker (there is a worker per core): NumPy's SVDs and least squares,
+# two threads each in two workers on two cores, ran several times slower.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 
 def pytest_unconfigure(config):
     if _SESSION_CACHE and not hasattr(config, "workerinput"):  # the controller, after the workers

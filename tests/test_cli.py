@@ -687,7 +687,20 @@ def test_statistics_leave_out_runs_that_did_not_converge():
     assert comparison["n"] == [2, 2] and comparison["p"] == pytest.approx(reference.pvalue)
 
 
-def test_reproduce_flags_output_error_fits_that_did_not_converge(tmp_path, monkeypatch, capsys):
+@pytest.fixture
+def empty_figures(monkeypatch):
+    """Figures written as empty files: half of a reproduce's time is PNG encoding, and the tests
+    that use this read only its results (the figures are checked by test_reproduce_writes_figures_and_report)."""
+    def save(figure, path):
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(b"")
+        return path
+
+    monkeypatch.setattr("pvid_jax.report.save_figure", save)
+
+
+def test_reproduce_flags_output_error_fits_that_did_not_converge(tmp_path, monkeypatch, capsys, empty_figures):
     # --oe once exited 0 with every OE fit unconverged, its means and Wilcoxon p in the report
     from pvid_jax import cli
 
@@ -727,7 +740,8 @@ def test_a_report_replaces_its_own_figures_only_and_bad_output_paths_stop_before
     assert cli.main(["reproduce", "--out", str(report_dir / "my_plot.png"), "--quiet"]) == 2
 
 
-def test_reproduce_with_a_failing_output_error_fit_writes_the_rest_and_fails(tmp_path, monkeypatch, capsys):
+def test_reproduce_with_a_failing_output_error_fit_writes_the_rest_and_fails(tmp_path, monkeypatch, capsys,
+                                                                           empty_figures):
     from pvid_jax import cli
 
     def broken(*args, **kwargs):

@@ -170,17 +170,22 @@ def test_noise_polynomials_recover_a_known_arma_output_noise():
 
 
 def test_runs_in_groups_and_threads_equal_one_call_and_report_progress():
+    # Plain output error: the whole batch and the one-run calls reuse the programs of
+    # test_plain_output_error_alone_equals_in_a_batch (same shapes, same worker).
     runs = crossover_runs(2.0, 0.2083, seeds=[1, 2, 3])
-    whole = fit_oe(runs, model="crossover", starts=2, threads=1)
+    kw = dict(model="crossover", starts=2, noise_model=None)
+    whole = fit_oe(runs, threads=1, **kw)
     calls = []
-    grouped = fit_oe(runs, model="crossover", starts=2, runs_per_call=2, threads=2,
-                     progress=lambda *a: calls.append(a))
+    grouped = fit_oe(runs, runs_per_call=2, threads=2, progress=lambda *a: calls.append(a), **kw)
     assert calls == [(2, 3), (3, 3)]  # in order, whichever group finishes first
-    one_each = fit_oe(runs, model="crossover", starts=2, threads=3)
+    one_each = fit_oe(runs, threads=3, **kw)
     for fit in (grouped, one_each):
         np.testing.assert_allclose(fit.tau, whole.tau, rtol=1e-9)
         np.testing.assert_allclose(fit.params["wc"], whole.params["wc"], rtol=1e-9)
-        np.testing.assert_array_equal(fit.n_steps, whole.n_steps)
+        # every start's own steps and cost (the starts tie at one minimum, so which is kept,
+        # and with it n_steps, is decided by rounding)
+        np.testing.assert_array_equal(fit.start_steps, whole.start_steps)
+        np.testing.assert_allclose(fit.start_costs, whole.start_costs, rtol=1e-9)
 
 
 @pytest.mark.parametrize("keyword, value", [("threads", 0), ("threads", 1.5), ("runs_per_call", 0), ("starts", None),
@@ -388,7 +393,7 @@ def test_a_new_process_finds_every_program_in_jax_persistent_cache(tmp_path):
     import sys
 
     script = ("import json; from analytic import crossover_runs; from pvid_jax import fit_oe; "
-              "fit = fit_oe(crossover_runs(2.0, 0.2, seeds=[1, 2]), model='crossover', starts=2); "
+              "fit = fit_oe(crossover_runs(2.0, 0.2, seeds=[1, 2]), model='crossover', starts=2, noise_model=None); "
               "print(json.dumps({'wc': fit.params['wc'].tolist(), 'tau': fit.tau.tolist()}))")
     env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=str(tmp_path), JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
                PYTHONPATH=os.pathsep.join(filter(None, [os.path.dirname(__file__), os.environ.get("PYTHONPATH")])))

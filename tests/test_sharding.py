@@ -22,7 +22,7 @@ SCRIPT = textwrap.dedent(
         lambda event, duration, **kw: compiled.update([(kw.get("fun_name"), threading.current_thread().name)])
         if event == "/jax/core/compile/backend_compile_duration" else None)
     runs = synthetic.seed_loop(noise="white", n_runs=3, seed=4)  # 3 runs: one padded copy
-    kw = dict(model="crossover", starts=2, max_steps=40)
+    kw = dict(model="crossover", starts=2, max_steps=40, noise_model=None)  # plain: the cheapest programs
     single = fit_oe(runs, **kw)
     sharded = fit_oe(runs, devices=2, **kw)
     print(json.dumps({"single": {k: v.tolist() for k, v in single.params.items()},
