@@ -1,6 +1,7 @@
 """fit_oe on noisy closed-loop data: bias, accuracy against ARX entry 8, calibrated errors.
 
-References: the simulation truth of seeded realisations and ARX entry 8 fitted to the same
+References: the simulation truth of seeded realisations, from pvid_jax.synthetic and from a
+simulator written apart from it (tests/independent.py), and ARX entry 8 fitted to the same
 runs (issue 3, targets 2-4). Each fixture is one batched fit, shared by its tests.
 """
 
@@ -8,10 +9,12 @@ import numpy as np
 import pytest
 import scipy.stats
 
+import independent
 from pvid_jax import fit_arx, synthetic
 from pvid_jax.oe import fit_oe
 
 N_WHITE = 24
+INDEPENDENT_CROSSOVERS = [3.2] * 4 + [2.4] * 4  # rad/s: two conditions of four runs
 
 
 def _crossover_error(wc, runs):
@@ -77,8 +80,9 @@ def test_closed_loop_delay_does_not_run_off_past_its_pade_range():
     # cost, the best with tau = 7226 s, where the loop's Pade-6 delay is an all-pass of
     # -1080 deg, i.e. no delay; it was reported converged, phase margin -766 740 deg. The fit now
     # keeps the best start whose Pade delay matches e^{-jwt} at its crossover (tau 0.076 s,
-    # phase margin 38.7 deg against 45.0).
-    runs = synthetic.campaign().select([32])
+    # phase margin 38.7 deg against 45.0). Fitted among seven other runs: a batch of eight
+    # shares its program with the independent simulator's closed-loop test below.
+    runs = synthetic.campaign().select([32, 0, 1, 2, 33, 34, 35, 36])
     fit = fit_oe(runs, model="precision-k/s", closed_loop=True)
     truth = runs.truth[0]
     assert fit.converged[0]
@@ -186,3 +190,31 @@ def test_a_crossover_above_the_nyquist_frequency_is_flagged():
     crossover = wild.crossover()
     assert wild.converged[0] and crossover["wc"][0] > nyquist > 10 * truth
     assert not crossover["in_band"][0] and wild.model_for(0).crossover()["in_band"] is False
+
+
+@pytest.fixture(scope="module")
+def independent_runs():
+    return independent.campaign(seed=0, crossovers=INDEPENDENT_CROSSOVERS, noise=0.3)
+
+
+@pytest.mark.parametrize("closed_loop", [False, True])
+def test_precision_loop_from_an_independent_simulator(independent_runs, closed_loop):
+    # Issue 3 target 3 on data this library did not generate: eight runs of tests/independent.py.
+    # Measured (seed 0): default crossover |error| median 1.09 %, max 2.60 %, mean -0.05 +- 0.54 %
+    # (s.e.), phase margin median 0.57 deg; closed loop 1.68 %, 2.85 %, +0.86 +- 0.66 %, 0.95 deg;
+    # ARX entry 8 7.53 % median, 90th percentile 14.5 %. On 43 such runs (33 + 10, seed 0): 0.96 %,
+    # p90 3.01 %, 0.78 deg; closed loop 0.94 %, 2.99 %, 0.61 deg; ARX entry 8 7.60 %, 15.3 %.
+    runs = independent_runs
+    truth = lambda name: np.array([t[name] for t in runs.truth])
+    fit = fit_oe(runs, model="precision-k/s", closed_loop=closed_loop)
+    assert np.all(fit.converged)
+    crossover = fit.crossover()
+    error = 100.0 * (crossover["wc"] / truth("wc") - 1.0)
+    arx_error = np.abs(100.0 * (fit_arx(runs, entry=8).crossover()["wc"] / truth("wc") - 1.0))
+    assert np.median(np.abs(error)) <= 2.5 and np.max(np.abs(error)) <= 5.0
+    assert abs(error.mean()) < 2.5 * error.std(ddof=1) / np.sqrt(error.size)
+    assert np.median(np.abs(error)) <= np.median(arx_error)
+    assert np.percentile(np.abs(error), 90) <= np.percentile(arx_error, 90)
+    pm_error = crossover["phase_margin_deg"] - truth("phase_margin_deg")
+    assert np.median(np.abs(pm_error)) <= 3.0
+    assert np.median(np.abs(fit.tau - truth("tau"))) <= 0.05
