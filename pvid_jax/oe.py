@@ -547,8 +547,11 @@ def _relative_cost_tol(cost_tol, cfg: _Config, weight):
     return cost_tol / (cfg.channels * jnp.sum(weight, axis=-1))
 
 
-def _lm_pool(z0, fallback, data, *, cfg, max_steps, cost_tol, rtol, atol):
+def _lm_pool(z0, fallback, data, *, cfg):
     """:func:`_lm_step` on every run and start, :func:`lane_chunk` lanes stepping together.
+
+    The limits are data, one per run (:func:`_lm_limits`), so that other limits reuse the
+    compiled program: ``max_steps``, ``cost_tol`` (below) and the step's ``rtol`` and ``atol``.
 
     A lane is done when a step lowers its cost by less than ``cost_tol`` times its residual
     variance (cost / number of residuals), or :data:`STALL_WINDOW` steps lower it by less than
@@ -590,16 +593,19 @@ def _lm_pool(z0, fallback, data, *, cfg, max_steps, cost_tol, rtol, atol):
     slots = min(lane_chunk(data["weight"].shape[-1]), lanes)
     lane_z0 = jnp.reshape(z0, (lanes, P))
     lane_fallback = jnp.reshape(fallback, (lanes, P))
-    lane_ftol = jnp.repeat(_relative_cost_tol(cost_tol, cfg, data["weight"]), starts)
+    lane_ftol = jnp.repeat(_relative_cost_tol(data["cost_tol"], cfg, data["weight"]), starts)
+    lane_max_steps = jnp.repeat(data["max_steps"], starts)
     geodesic = cfg.noise[0] == "none"
     run_data_of = lambda lane: jax.tree.map(lambda v: v[lane // starts], data)
 
     def step(z, normal, lam, fresh, lane, plan, plan_ok, here):
-        at = functools.partial(_normal_equations, lambda x: _linearization(x, run_data_of(lane), cfg))
+        run_data = run_data_of(lane)
+        at = functools.partial(_normal_equations, lambda x: _linearization(x, run_data, cfg))
         # a fresh slot evaluates its start instead (step 0, taken as accepted from an infinite cost)
         normal = (jnp.where(fresh, jnp.inf, normal[0]),) + normal[1:]
         planned = (jnp.where(fresh, 0.0, plan), fresh | plan_ok)
-        *moved, accept, trial = _lm_step(normal, at, z, lam, lane_ftol[lane], rtol, atol, planned=planned)
+        *moved, accept, trial = _lm_step(normal, at, z, lam, lane_ftol[lane], run_data["rtol"], run_data["atol"],
+                                         planned=planned)
         start = (z, moved[1], lam, jnp.asarray(False))
         last = z
         z, normal, lam, done = jax.tree.map(lambda a, b: jnp.where(fresh, a, b), start, tuple(moved))
@@ -651,7 +657,7 @@ def _lm_pool(z0, fallback, data, *, cfg, max_steps, cost_tol, rtol, atol):
         reference = jnp.where(fresh, jnp.inf, jnp.where(window, cost, reference))
         unsimulable = ~jnp.isfinite(cost)  # only ever at a start: a step never raises the cost
         retry = unsimulable & ~retried
-        stops = (slot_lane < lanes) & ~retry & (done | (steps >= max_steps) | unsimulable)
+        stops = (slot_lane < lanes) & ~retry & (done | (steps >= lane_max_steps[lane]) | unsimulable)
         at = jnp.where(stops, slot_lane, lanes)  # out of range: dropped
         out = tuple(o.at[at].set(v, mode="drop") for o, v in zip(out, (z, cost, _lm_code(done), steps)))
         best = keep_best(best, stops, lane, z, cost, here)
@@ -685,6 +691,12 @@ def _lm_pool(z0, fallback, data, *, cfg, max_steps, cost_tol, rtol, atol):
             here, out, best)
     *_, out, ((_, _, best_start), records) = jax.lax.while_loop(cond, body, init)
     return tuple(jnp.reshape(v, (runs, starts) + v.shape[1:]) for v in out) + (best_start,) + records
+
+
+def _lm_limits(n_runs: int, max_steps: int, cost_tol: float, rtol: float, atol: float) -> dict:
+    """:func:`_lm_pool`'s limits as data, one row per run."""
+    return {"max_steps": np.full(n_runs, max_steps, np.int32), "cost_tol": np.full(n_runs, cost_tol),
+            "rtol": np.full(n_runs, rtol), "atol": np.full(n_runs, atol)}
 
 
 def _linearization_shapes(z, run_data, cfg: _Config):
@@ -798,7 +810,7 @@ def _solve_lanes(starts, data, *, cfg, solver, max_steps, cost_tol, rtol, atol):
     start and its fallback."""
     z0, fallback = starts[:, :, 0], starts[:, :, 1]
     if solver == "lm":
-        return _lm_pool(z0, fallback, data, cfg=cfg, max_steps=max_steps, cost_tol=cost_tol, rtol=rtol, atol=atol)
+        return _lm_pool(z0, fallback, data, cfg=cfg)
     one = functools.partial(_solve_one, cfg=cfg, solver=solver, max_steps=max_steps, cost_tol=cost_tol, rtol=rtol,
                             atol=atol)
     no_start, no_records = _nothing_kept(z0.shape[0], _linearization_shapes(
@@ -806,7 +818,8 @@ def _solve_lanes(starts, data, *, cfg, solver, max_steps, cost_tol, rtol, atol):
     return _map_lanes(one, z0, fallback, data) + (no_start,) + no_records
 
 
-_SOLVER_SETTINGS = ("cfg", "solver", "max_steps", "cost_tol", "rtol", "atol")
+_LM_LIMITS = ("max_steps", "cost_tol", "rtol", "atol")
+_SOLVER_SETTINGS = ("cfg", "solver") + _LM_LIMITS  # static: the optimistix solvers build on them
 _solve_batch = jax.jit(_solve_lanes, static_argnames=_SOLVER_SETTINGS)
 
 
@@ -1811,6 +1824,9 @@ def fit_oe(
             noise-free seed loop ``"dogleg"`` had every step rejected at the rounding floor).
         rtol, atol: solver tolerances on the unconstrained parameters and the residuals
             (``"lm"``: a rejected step shorter than ``rtol`` relative, a cost below ``atol``).
+            For ``"lm"``, ``max_steps``, ``cost_tol``, ``rtol`` and ``atol`` are data to its
+            compiled program: changing them compiles nothing new. The optimistix solvers are
+            compiled for each set.
         loop_pade_order: Padé order of the delay in the closed-loop simulation.
         devices: None (JAX's default device), a number n (the first n of ``jax.devices()``)
             or a sequence of ``jax.Device``: the runs are split over these devices with
@@ -1886,10 +1902,14 @@ def fit_oe(
         runs_per_call = -(-runs.n_runs // groups)
     settings = dict(cfg=cfg, solver=solver, max_steps=int(max_steps), cost_tol=float(cost_tol), rtol=float(rtol),
                     atol=float(atol))
+    solve_data = data
+    if solver == "lm":  # the pool's limits are data: other limits compile nothing new
+        solve_data = dict(data, **_lm_limits(runs.n_runs, **{k: settings.pop(k) for k in _LM_LIMITS}))
+        settings.update(dict.fromkeys(_LM_LIMITS))
     z_spec = jax.ShapeDtypeStruct((padded_size(runs.n_runs), cfg.n_params), np.float64)
     # Compiled while the start fit runs. Clean campaign, first call minus a repeat, alternating
     # processes: 9.5-11.6 s -> 7.1-7.5 s.
-    jobs = [_solver_signature(device_list, (runs.n_runs, int(starts), 2, cfg.n_params), data, runs_per_call,
+    jobs = [_solver_signature(device_list, (runs.n_runs, int(starts), 2, cfg.n_params), solve_data, runs_per_call,
                               **settings),
             (_physical_batch, (z_spec,), dict(model=cfg.model, noise=cfg.noise))]
     z_runs = jax.ShapeDtypeStruct((runs.n_runs, cfg.n_params), np.float64)
@@ -1909,7 +1929,7 @@ def fit_oe(
             # A start the data cannot simulate (the frequency-domain fit can push a mode the input
             # never excites to an absurd value) is replaced by the model's default start.
             z, cost, code, steps, kept, *diagnosis = _solve_in_calls(
-                device_list, np.stack([z0, fallback], axis=2), data, runs_per_call, progress, threads, **settings)
+                device_list, np.stack([z0, fallback], axis=2), solve_data, runs_per_call, progress, threads, **settings)
         best, code, start_converged = _best_starts(cfg, z, cost, code, burn_in_samples * runs.dt)
         rows = np.arange(runs.n_runs)
         z_best = z[rows, best]

@@ -336,14 +336,18 @@ def test_starts_cut_off_at_max_steps_are_flagged():
     # With 10 steps the lowest-cost start of each run is still moving (measured: 15 of 16
     # starts cut off): it is kept, and flagged; with 200 steps every start converges (two go to
     # aliases at tau 1.3-1.5 s, so the burn-in is raised above them: beyond it they would be
-    # flagged as delay_beyond_burn_in).
+    # flagged as delay_beyond_burn_in). The step limit is data to the solver's program: the
+    # second fit compiles nothing new.
     runs = crossover_runs(2.0, 0.2083, seeds=[1, 2])
     short = fit_oe(runs, model="crossover", starts=8, max_steps=10)
     best = np.argmin(short.start_costs, axis=1)
     np.testing.assert_array_equal(short.converged, short.start_converged[np.arange(2), best])
     assert not short.converged.any() and np.all(short.n_steps == 10)
     assert set(short.result) == {"nonlinear_max_steps_reached"}
-    assert fit_oe(runs, model="crossover", starts=8, burn_in=2.0).start_converged.all()
+    compiled = _solve_batch._cache_size()
+    full = fit_oe(runs, model="crossover", starts=8, burn_in=2.0, cost_tol=2e-3, rtol=1e-7, atol=1e-9)
+    assert full.start_converged.all() and np.max(full.start_steps) > 10  # this call's limit, not the last one's
+    assert _solve_batch._cache_size() == compiled
 
 
 @pytest.mark.parametrize("n", [3, 8, 10])
