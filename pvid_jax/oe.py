@@ -1900,11 +1900,11 @@ def fit_oe(
         most = max(1, 4 * lane_chunk(runs.n_samples) // int(starts)) if progress is not None else runs.n_runs
         groups = threads * -(-runs.n_runs // (threads * most))  # a multiple of the threads
         runs_per_call = -(-runs.n_runs // groups)
-    settings = dict(cfg=cfg, solver=solver, max_steps=int(max_steps), cost_tol=float(cost_tol), rtol=float(rtol),
-                    atol=float(atol))
+    limits = dict(max_steps=int(max_steps), cost_tol=float(cost_tol), rtol=float(rtol), atol=float(atol))
+    settings = dict(cfg=cfg, solver=solver, **limits)
     solve_data = data
     if solver == "lm":  # the pool's limits are data: other limits compile nothing new
-        solve_data = dict(data, **_lm_limits(runs.n_runs, **{k: settings.pop(k) for k in _LM_LIMITS}))
+        solve_data = dict(data, **_lm_limits(runs.n_runs, **limits))
         settings.update(dict.fromkeys(_LM_LIMITS))
     z_spec = jax.ShapeDtypeStruct((padded_size(runs.n_runs), cfg.n_params), np.float64)
     # Compiled while the start fit runs. Clean campaign, first call minus a repeat, alternating
