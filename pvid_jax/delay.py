@@ -138,16 +138,17 @@ class DelayedDiscrete(NamedTuple):
 
 
 def _moments(A, B, h, dt, degree, exponential_of):
-    """e^{A h} and M_q(h) = ∫_0^h e^{A(h-s)} B (s/dt)^q / q! ds for q = 0..degree.
+    """e^{A h} and M_q(h) = ∫_0^h e^{A(h-s)} B (s/dt)^q / q! ds for q = 0..degree, for each
+    step ``h`` ``[k]``: one batch of matrix exponentials (one program for every sub-interval).
 
-    One matrix exponential of the (n + degree + 1) block matrix
+    Each is the exponential of the (n + degree + 1) block matrix
         [[A, B, 0, ..., 0], [0, 0, 1/dt, ...], ..., [0, ..., 1/dt], [0, ..., 0]] · h.
     Why it works: the chain ξ' = ξ_next/dt started at ξ_q = 1 makes ξ_0(s) = (s/dt)^q/q!,
     which drives x' = A x + B ξ_0; so column n + q of the exponential holds M_q(h).
     The 1/dt scaling keeps every moment of the size h·|B| (well conditioned).
 
-    ``exponential_of``: the matrix exponential to use. Returns ``(expAh [n, n], moments
-    [n, degree + 1])``.
+    ``exponential_of``: the matrix exponential to use. Returns ``(expAh [k, n, n], moments
+    [k, n, degree + 1])``.
     """
     n = A.shape[0]
     size = n + degree + 1
@@ -155,8 +156,8 @@ def _moments(A, B, h, dt, degree, exponential_of):
     generator = generator.at[:n, :n].set(A).at[:n, n].set(B)
     for q in range(degree):
         generator = generator.at[n + q, n + q + 1].set(1.0 / dt)
-    exponential = exponential_of(generator * h)
-    return exponential[:n, :n], exponential[:n, n:]
+    exponential = jax.vmap(exponential_of)(generator * h[:, None, None])
+    return exponential[:, :n, :n], exponential[:, :n, n:]
 
 
 def _taylor_weights(polynomials, a):
@@ -260,8 +261,7 @@ def _discretize(A, B, C, D, tau, *, dt: float, method: str, forward_only: bool) 
     h2 = dt - h1
 
     exponential_of = expm_forward if forward_only else expm
-    exp1, moments1 = _moments(A, B, h1, dt, degree, exponential_of)
-    exp2, moments2 = _moments(A, B, h2, dt, degree, exponential_of)
+    (exp1, exp2), (moments1, moments2) = _moments(A, B, jnp.stack([h1, h2]), dt, degree, exponential_of)
     Phi = exp2 @ exp1
 
     # Sub-interval 1: the end of segment k-m-1, starting at r = 1 - φ; carried to the step
