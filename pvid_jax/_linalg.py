@@ -21,8 +21,8 @@ SCAN_UNROLL = 8  # steps of a short recurrence per XLA loop iteration: an iterat
 
 
 @jax.jit  # compiled once per shape: eager callers do not re-trace the loops
-def cholesky_solve(A, b):
-    """Solve A x = b for symmetric positive definite ``A [n, n]``, ``b [n]`` (Cholesky)."""
+def cholesky_factor(A):
+    """The lower Cholesky factor L of a symmetric positive definite ``A [n, n]`` (A = L Lᵀ)."""
     n = A.shape[0]
     index = jnp.arange(n)
 
@@ -32,18 +32,32 @@ def cholesky_solve(A, b):
         column = jnp.where(index > j, v / d, jnp.where(index == j, d, 0.0))
         return L + column[:, None] * (index == j)[None, :]
 
-    L = jax.lax.fori_loop(0, n, factor, jnp.zeros_like(A))
+    return jax.lax.fori_loop(0, n, factor, jnp.zeros_like(A))
+
+
+@jax.jit
+def factored_solve(L, b):
+    """Solve L Lᵀ x = b for the factor L of :func:`cholesky_factor` and ``b`` ``[n]`` or
+    ``[n, k]`` (k right-hand sides at once: one factorisation serves them all)."""
+    n = L.shape[0]
+    index = jnp.arange(n).reshape((n,) + (1,) * (b.ndim - 1))
     diagonal = jnp.diagonal(L)
 
     def forward(j, y):  # L y = b
         return y + (index == j) * (b[j] - L[j, :] @ y) / diagonal[j]
 
-    def backward(k, x):  # L^T x = y
+    def backward(k, x):  # Lᵀ x = y
         j = n - 1 - k
         return x + (index == j) * (y[j] - L[:, j] @ x) / diagonal[j]
 
     y = jax.lax.fori_loop(0, n, forward, jnp.zeros_like(b))
     return jax.lax.fori_loop(0, n, backward, jnp.zeros_like(b))
+
+
+@jax.jit
+def cholesky_solve(A, b):
+    """Solve A x = b for symmetric positive definite ``A [n, n]``, ``b`` ``[n]`` or ``[n, k]``."""
+    return factored_solve(cholesky_factor(A), b)
 
 
 def _scaled_taylor(M):

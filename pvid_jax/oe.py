@@ -23,7 +23,7 @@ import numpy as np
 import optimistix as optx
 
 from pvid_jax import _noise, _uncertainty
-from pvid_jax._linalg import cholesky_solve
+from pvid_jax._linalg import cholesky_factor, cholesky_solve, factored_solve
 from pvid_jax._numerics import float64, on_padded_rows, padded_rows, padded_size, whole_number
 from pvid_jax.analysis import first_crossing
 from pvid_jax.delay import DelayedDiscrete, discretize, forced_response, free_response, pade_coefficients, simulate
@@ -294,7 +294,8 @@ def _errors_at(discs, data, cfg: _Config, beta):
 
 
 def _gram_solver(Phi, ridge, static: bool = False):
-    """``v -> (PhiᵀPhi)⁻¹ v``, with column equilibration and a tiny ridge: an integrator state
+    """``v -> (PhiᵀPhi)⁻¹ v`` (v ``[n]`` or ``[n, k]``; one factorisation for every call), with
+    column equilibration and a tiny ridge: an integrator state
     and a bias are (nearly) collinear, the ridge picks the smallest-norm split. ``static``: the
     model is a static gain, whose placeholder state's column is zero; it stays unscaled (its
     share is 0). Only then, since any change to this expression moves every fit by rounding."""
@@ -303,8 +304,13 @@ def _gram_solver(Phi, ridge, static: bool = False):
         column = jnp.sqrt(jnp.where(jnp.diag(gram) > 0, jnp.diag(gram), 1.0))
     else:
         column = jnp.sqrt(jnp.diag(gram)) + 1e-300
-    normalised = gram / jnp.outer(column, column) + ridge * jnp.eye(gram.shape[0])
-    return lambda v: cholesky_solve(normalised, v / column) / column
+    factor = cholesky_factor(gram / jnp.outer(column, column) + ridge * jnp.eye(gram.shape[0]))
+
+    def solve(v):
+        scale = jnp.reshape(column, column.shape + (1,) * (v.ndim - 1))
+        return factored_solve(factor, v / scale) / scale
+
+    return solve
 
 
 def _least_squares(Phi, ridge, static: bool = False):
@@ -316,7 +322,7 @@ def _least_squares(Phi, ridge, static: bool = False):
 def _projected_jacobian(Phi, gram_solve, d_error):
     """Kaufman's variable-projection Jacobian: the derivative ``d_error`` ``[M, P]`` of the
     errors with the linear parameters held, projected off the columns Phi."""
-    return d_error - Phi @ jax.vmap(gram_solve, in_axes=1, out_axes=1)(Phi.T @ d_error)
+    return d_error - Phi @ gram_solve(Phi.T @ d_error)
 
 
 def _linearization(z, data, cfg: _Config):
@@ -442,13 +448,18 @@ def _damped(H, lam):
     return H + lam * jnp.diag(scale) + 1e-14 * jnp.max(scale) * eye, scale
 
 
-def _lm_step(normal, trial_normal, z, lam, ftol, xtol, atol, planned=None):
+def _plain_step(normal, lam):
+    """The Levenberg-Marquardt step -(JᵀJ + lam·D)⁻¹ Jᵀr from ``normal`` = (cost, JᵀJ, Jᵀr)."""
+    return -cholesky_solve(_damped(normal[1], lam)[0], normal[2])
+
+
+def _lm_step(normal, trial_normal, z, lam, ftol, xtol, atol, step=None):
     """One Levenberg-Marquardt iteration from z with damping lam.
 
     ``normal`` = (cost, JᵀJ, Jᵀr) at z; ``trial_normal(trial)`` gives them at the trial point
     (and anything after them, returned as ``aux``), so that an accepted step carries its
-    Jacobian into the next iteration: one linearisation per iteration. ``planned`` = (step,
-    use): a step that replaces the plain one where ``use`` (:func:`_geodesic_step`). Returns
+    Jacobian into the next iteration: one linearisation per iteration. ``step``: the step to
+    try, when the caller has it (:func:`_geodesic_step`); None: the plain one. Returns
     (z, normal, lam, done, accept, aux) after it.
 
     Marquardt's scaling (damping lam·diag(JᵀJ)), lam divided by 3 on an accepted step and
@@ -458,10 +469,8 @@ def _lm_step(normal, trial_normal, z, lam, ftol, xtol, atol, planned=None):
     valley (a lead time constant going to 0 under its exp transform) then stops instead of
     crawling to the step limit; it is reported by the correlation report.
     """
-    cost, H, g = normal
-    step = -cholesky_solve(_damped(H, lam)[0], g)
-    if planned is not None:
-        step = jnp.where(planned[1], planned[0], step)
+    cost = normal[0]
+    step = _plain_step(normal, lam) if step is None else step
     trial = z + step
     trial_cost, trial_H, trial_g, *aux = trial_normal(trial)
     accept = trial_cost < cost
@@ -479,9 +488,9 @@ GEODESIC_ALPHA = 0.75
 its acceleration (Transtrum & Sethna's value)."""
 
 
-def _geodesic_step(normal, J, lam, last_step, last_curvature):
+def _geodesic_step(normal, J, lam, last_step, last_curvature, accelerate):
     """The Levenberg-Marquardt step with geodesic acceleration (Transtrum & Sethna 2012), its
-    curvature taken from the step that led here.
+    curvature taken from the step that led here; the plain step where not ``accelerate``.
 
     The plain step v follows the residual's tangent plane; the acceleration a = -(JᵀJ +
     lam·D)⁻¹ Jᵀ r_vv corrects it for the second directional derivative r_vv of the residual,
@@ -490,16 +499,17 @@ def _geodesic_step(normal, J, lam, last_step, last_curvature):
     ``last_curvature`` r_ss = 2 (r(z - s) - r(z) + J s), exact for a quadratic residual,
     scaled to v by its component along s (r_vv ≈ alpha² r_ss, v = alpha s + ...): in a valley
     successive steps point alike. Where |a| > GEODESIC_ALPHA·|v| the plain step is taken.
-    ``normal`` and J at z.
+    ``normal`` and J at z. Both steps from one factorisation: a is linear in alpha².
     """
-    cost, H, g = normal
+    _, H, g = normal
     damped, scale = _damped(H, lam)
-    v = -cholesky_solve(damped, g)
+    solved = -cholesky_solve(damped, jnp.stack([g, J.T @ last_curvature], axis=1))
+    v = solved[:, 0]
     alpha = jnp.sum(scale * v * last_step) / jnp.maximum(jnp.sum(scale * last_step**2), 1e-300)
-    a = -cholesky_solve(damped, J.T @ (alpha**2 * last_curvature))
+    a = alpha**2 * solved[:, 1]
     d = jnp.sqrt(scale)
     ratio = jnp.linalg.norm(d * a) / jnp.maximum(jnp.linalg.norm(d * v), 1e-300)
-    return jnp.where(jnp.isfinite(ratio) & (ratio <= GEODESIC_ALPHA), v + 0.5 * a, v)
+    return jnp.where(accelerate & jnp.isfinite(ratio) & (ratio <= GEODESIC_ALPHA), v + 0.5 * a, v)
 
 
 LM_START_DAMPING = 1e-3
@@ -598,14 +608,15 @@ def _lm_pool(z0, fallback, data, *, cfg):
     geodesic = cfg.noise[0] == "none"
     run_data_of = lambda lane: jax.tree.map(lambda v: v[lane // starts], data)
 
-    def step(z, normal, lam, fresh, lane, plan, plan_ok, here):
+    def step(z, normal, lam, fresh, lane, plan, here):
         run_data = run_data_of(lane)
         at = functools.partial(_normal_equations, lambda x: _linearization(x, run_data, cfg))
+        # geodesic: the step planned at the end of the last iteration (at this z and lam)
+        trying = plan if geodesic else _plain_step(normal, lam)
         # a fresh slot evaluates its start instead (step 0, taken as accepted from an infinite cost)
         normal = (jnp.where(fresh, jnp.inf, normal[0]),) + normal[1:]
-        planned = (jnp.where(fresh, 0.0, plan), fresh | plan_ok)
         *moved, accept, trial = _lm_step(normal, at, z, lam, lane_ftol[lane], run_data["rtol"], run_data["atol"],
-                                         planned=planned)
+                                         step=jnp.where(fresh, 0.0, trying))
         start = (z, moved[1], lam, jnp.asarray(False))
         last = z
         z, normal, lam, done = jax.tree.map(lambda a, b: jnp.where(fresh, a, b), start, tuple(moved))
@@ -614,10 +625,9 @@ def _lm_pool(z0, fallback, data, *, cfg):
             # after an accepted step r and J are at the new z; here[0] was at the last one
             r, J = trial[:2]
             s = z - last
-            plan = _geodesic_step(normal, J, lam, s, 2.0 * (here[0] - r + J @ s))
-            plan_ok = accept & ~fresh
+            plan = _geodesic_step(normal, J, lam, s, 2.0 * (here[0] - r + J @ s), accelerate=accept & ~fresh)
         here = jax.tree.map(lambda new, old: jnp.where(moved_here, new, old), tuple(trial), here)
-        return z, normal, lam, done, plan, plan_ok, here
+        return z, normal, lam, done, plan, here
 
     def keep_best(best, stops, lane, z, cost, here):
         """The runs' best lanes so far, given the slots that stop now."""
@@ -646,10 +656,9 @@ def _lm_pool(z0, fallback, data, *, cfg):
         return record_key, jax.lax.fori_loop(0, jnp.sum(wins), write, records)
 
     def body(state):
-        (slot_lane, z, normal, lam, fresh, steps, reference, retried, waiting, plan, plan_ok, here, out,
-         best) = state
+        (slot_lane, z, normal, lam, fresh, steps, reference, retried, waiting, plan, here, out, best) = state
         lane = jnp.minimum(slot_lane, lanes - 1)
-        z, normal, lam, done, plan, plan_ok, here = jax.vmap(step)(z, normal, lam, fresh, lane, plan, plan_ok, here)
+        z, normal, lam, done, plan, here = jax.vmap(step)(z, normal, lam, fresh, lane, plan, here)
         cost = normal[0]
         steps = jnp.where(fresh, steps, steps + 1)
         window = ~fresh & (steps % STALL_WINDOW == 0)
@@ -669,7 +678,7 @@ def _lm_pool(z0, fallback, data, *, cfg):
         lam = jnp.where(fresh, LM_START_DAMPING, lam)
         steps = jnp.where(fresh, 0, steps)
         retried = jnp.where(stops, False, retried | retry)
-        return (refill, z, normal, lam, fresh, steps, reference, retried, waiting + jnp.sum(stops), plan, plan_ok,
+        return (refill, z, normal, lam, fresh, steps, reference, retried, waiting + jnp.sum(stops), plan,
                 here, out, best)
 
     def cond(state):
@@ -687,8 +696,7 @@ def _lm_pool(z0, fallback, data, *, cfg):
     init = (jnp.where(first < live_lanes, first, lanes), lane_z0[:slots], normal,
             jnp.full(slots, LM_START_DAMPING, dtype),
             jnp.ones(slots, bool), jnp.zeros(slots, jnp.int32), jnp.full(slots, jnp.inf, dtype),
-            jnp.zeros(slots, bool), jnp.asarray(slots), jnp.zeros((slots, P), dtype), jnp.zeros(slots, bool),
-            here, out, best)
+            jnp.zeros(slots, bool), jnp.asarray(slots), jnp.zeros((slots, P), dtype), here, out, best)
     *_, out, ((_, _, best_start), records) = jax.lax.while_loop(cond, body, init)
     return tuple(jnp.reshape(v, (runs, starts) + v.shape[1:]) for v in out) + (best_start,) + records
 

@@ -53,3 +53,7 @@ def test_cholesky_solve_equals_numpy(n):
     with jax.enable_x64(True):
         ours = np.asarray(_linalg.cholesky_solve(jnp.asarray(A), jnp.asarray(b)))
     np.testing.assert_allclose(ours, np.linalg.solve(A, b), rtol=1e-10, atol=1e-12)
+    B = rng.normal(size=(n, 3))  # several right-hand sides, one factorisation
+    with jax.enable_x64(True):
+        ours = np.asarray(_linalg.cholesky_solve(jnp.asarray(A), jnp.asarray(B)))
+    np.testing.assert_allclose(ours, np.linalg.solve(A, B), rtol=1e-10, atol=1e-12)
