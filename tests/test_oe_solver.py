@@ -39,12 +39,13 @@ def test_geodesic_step_is_exact_for_a_quadratic_residual():
     ratio = np.linalg.norm(np.sqrt(scale) * a) / np.linalg.norm(np.sqrt(scale) * v)
     assert 0.05 < ratio < 0.75  # accepted, and large enough to matter
 
-    def step(last_step):
+    def step(last_step, accelerate=True):
         curvature = 2.0 * (residual(z - last_step) - r + J @ last_step)
         with jax.enable_x64(True):
-            return np.asarray(_geodesic_step((float(r @ r), H, g), J, lam, last_step, curvature))
+            return np.asarray(_geodesic_step((float(r @ r), H, g), J, lam, last_step, curvature, accelerate))
 
     np.testing.assert_allclose(step(-0.6 * v), v + 0.5 * a, rtol=1e-8)
+    np.testing.assert_allclose(step(-0.6 * v, accelerate=False), v, rtol=1e-8)  # after a rejected step
     across = rng.standard_normal(p)
     across -= v * np.sum(scale * v * across) / np.sum(scale * v * v)
     np.testing.assert_allclose(step(across), v, rtol=1e-8)
