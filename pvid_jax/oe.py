@@ -1346,16 +1346,21 @@ def _params_to_rows(model: Model, params: dict, xp=np):
 def _responses(values, omega, *, model):
     """H(jω)·e^{-jωτ} ``[runs, F]`` and its continuous phase (rad) for parameter rows ``[runs, P]``
     at omega ``[F]`` (every run) or ``[runs, F]`` (a row per run)."""
+    return _response_rows(values, omega, model)
+
+
+def _response_rows(values, omega, model):
     one = lambda theta, w: (model.frequency_response(_rows_to_params(model, theta), w),
                             model.phase(_rows_to_params(model, theta), w))
     return jax.vmap(one, in_axes=(0, 0 if omega.ndim == 2 else None))(values, omega)
 
 
 @functools.partial(jax.jit, static_argnames=("model",), compiler_options=_RUN_ONCE)
-def _log_response_jacobian(values, omega, *, model):
-    """d log(H(jω)·e^{-jωτ})/dθ ``[runs, F, P]`` (complex: Re is d ln|H|, Im is d arg H)."""
+def _responses_with_jacobian(values, omega, *, model):
+    """:func:`_responses` at omega ``[F]`` and d log(H(jω)·e^{-jωτ})/dθ ``[runs, F, P]`` (complex:
+    Re is d ln|H|, Im is d arg H), in one program."""
     log_h = lambda theta: jnp.log(model.frequency_response(_rows_to_params(model, theta), omega))
-    return jax.vmap(jax.jacfwd(log_h))(values)
+    return _response_rows(values, omega, model) + (jax.vmap(jax.jacfwd(log_h))(values),)
 
 
 @functools.partial(jax.jit, static_argnames=("model",), compiler_options=_RUN_ONCE)
@@ -1656,8 +1661,7 @@ class OEFit:
             raise ValueError(f"omega must be a 1-D array of positive, finite frequencies (rad/s); got {omega!r}")
         with float64():
             values, w = jnp.asarray(_params_to_rows(self.model, self.params)), jnp.asarray(omega)
-            response, phase = (np.asarray(v) for v in _responses(values, w, model=self.model))
-            jacobian = np.asarray(_log_response_jacobian(values, w, model=self.model))
+            response, phase, jacobian = (np.asarray(v) for v in _responses_with_jacobian(values, w, model=self.model))
         if open_loop:
             response = response * _plant_response(self.plant, omega)[None]
             phase = phase + _plant_phase(self.plant, omega)[None]
