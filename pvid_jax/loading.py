@@ -890,6 +890,15 @@ def _read_text(file: Path, name: str, column_names, sep):
             raise DataError(f"{name}: line {numbers[0]} ({content[0][1].strip()!r}) has no value in column "
                             f"{filled[0] + 1}, which every other row fills: a header of numbers (e.g. a pandas "
                             "index) or a lost value; delete the row or make it a # comment, or fill the value")
+        # the column numbers 0, 1, 2, ... (or 1, 2, 3, ...) over rows that are not all whole
+        # numbers: a header of numbers (pandas' DataFrame(array).to_csv(index=False)), not a sample
+        whole = lambda row: all(cell.isdigit() for cell in row if cell)
+        counted = [int(cell) for cell in first] if len(first) >= 2 and all(cell.isdigit() for cell in first) else []
+        if counted and counted in (list(range(len(first))), list(range(1, len(first) + 1))) and not whole(rows[1]):
+            raise DataError(f"{name}: line {numbers[0]} ({content[0][1].strip()!r}) counts the columns, "
+                            f"{counted[0]} to {counted[-1]}, where the next rows hold measurements: a header of "
+                            "numbers (e.g. pandas' to_csv of an unnamed frame), not a sample; delete the row or make "
+                            "it a # comment")
 
     # Rows of separators only at the end are spreadsheet leftovers.
     while rows and not any(rows[-1]):

@@ -844,3 +844,22 @@ def test_a_first_row_of_numbers_with_an_empty_cell_is_not_read_as_a_sample(tmp_p
     write(tmp_path / "frame.csv", "\n".join(rows) + "\n")  # the header row deleted: loads
     runs = load_runs(tmp_path / "frame.csv", input="u", output="y", columns="index,u,y,r", dt=DT)
     np.testing.assert_array_equal(runs.input[0], signals["u"])
+
+
+def test_a_first_row_counting_the_columns_is_not_read_as_a_sample(tmp_path):
+    # pandas' DataFrame(array).to_csv(index=False) writes the header "0,1,2": with columns= and
+    # dt= it was read as a sample (u = 0, y = 1, r = 2) that is not one
+    signals = make_signals()
+    rows = [f"{float(u)!r},{float(y)!r},{float(r)!r}" for u, y, r in zip(*(signals[c] for c in ("u", "y", "r")))]
+    for header in ("0,1,2", "1,2,3"):
+        write(tmp_path / "frame.csv", header + "\n" + "\n".join(rows) + "\n")
+        with pytest.raises(DataError, match=rf"frame\.csv: line 1 \('{header}'\) counts the columns, "
+                                            rf"{header[0]} to {header[-1]}, .* a header of numbers"):
+            load_runs(tmp_path / "frame.csv", input="u", output="y", columns="u,y,r", dt=DT)
+    # whole numbers in every row are data (counts, a sample index): the first row is a sample
+    write(tmp_path / "counts.csv", "0,1,2\n1,5,3\n2,4,8\n" + "\n".join(f"{k + 3},{k % 7},{k % 5}" for k in range(60)))
+    runs = load_runs(tmp_path / "counts.csv", input="u", output="y", columns="k,u,y", dt=DT)
+    np.testing.assert_array_equal(runs.input[0][:3], [1.0, 5.0, 4.0])
+    write(tmp_path / "frame.csv", "\n".join(rows) + "\n")  # the header row deleted: loads
+    runs = load_runs(tmp_path / "frame.csv", input="u", output="y", columns="u,y,r", dt=DT)
+    np.testing.assert_array_equal(runs.input[0], signals["u"])
