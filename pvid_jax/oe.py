@@ -603,8 +603,8 @@ def _lm_pool(z0, fallback, data, *, cfg):
     slots = min(lane_chunk(data["weight"].shape[-1]), lanes)
     lane_z0 = jnp.reshape(z0, (lanes, P))
     lane_fallback = jnp.reshape(fallback, (lanes, P))
-    lane_ftol = jnp.repeat(_relative_cost_tol(data["cost_tol"], cfg, data["weight"]), starts)
-    lane_max_steps = jnp.repeat(data["max_steps"], starts)
+    # every limit is per run, read through the lane's run
+    data = dict(data, ftol=_relative_cost_tol(data["cost_tol"], cfg, data["weight"]))
     geodesic = cfg.noise[0] == "none"
     run_data_of = lambda lane: jax.tree.map(lambda v: v[lane // starts], data)
 
@@ -615,7 +615,7 @@ def _lm_pool(z0, fallback, data, *, cfg):
         trying = plan if geodesic else _plain_step(normal, lam)
         # a fresh slot evaluates its start instead (step 0, taken as accepted from an infinite cost)
         normal = (jnp.where(fresh, jnp.inf, normal[0]),) + normal[1:]
-        *moved, accept, trial = _lm_step(normal, at, z, lam, lane_ftol[lane], run_data["rtol"], run_data["atol"],
+        *moved, accept, trial = _lm_step(normal, at, z, lam, run_data["ftol"], run_data["rtol"], run_data["atol"],
                                          step=jnp.where(fresh, 0.0, trying))
         start = (z, moved[1], lam, jnp.asarray(False))
         last = z
@@ -662,11 +662,12 @@ def _lm_pool(z0, fallback, data, *, cfg):
         cost = normal[0]
         steps = jnp.where(fresh, steps, steps + 1)
         window = ~fresh & (steps % STALL_WINDOW == 0)
-        done = done | (window & (reference - cost < STALL_TOL * STALL_WINDOW * lane_ftol[lane] * cost))
+        ftol, max_steps = data["ftol"][lane // starts], data["max_steps"][lane // starts]
+        done = done | (window & (reference - cost < STALL_TOL * STALL_WINDOW * ftol * cost))
         reference = jnp.where(fresh, jnp.inf, jnp.where(window, cost, reference))
         unsimulable = ~jnp.isfinite(cost)  # only ever at a start: a step never raises the cost
         retry = unsimulable & ~retried
-        stops = (slot_lane < lanes) & ~retry & (done | (steps >= lane_max_steps[lane]) | unsimulable)
+        stops = (slot_lane < lanes) & ~retry & (done | (steps >= max_steps) | unsimulable)
         at = jnp.where(stops, slot_lane, lanes)  # out of range: dropped
         out = tuple(o.at[at].set(v, mode="drop") for o, v in zip(out, (z, cost, _lm_code(done), steps)))
         best = keep_best(best, stops, lane, z, cost, here)
