@@ -390,9 +390,10 @@ def _align_frequencies(detected: list[np.ndarray], *, tolerance=0.08) -> np.ndar
     ``tolerance`` (relative); each group found in >= half of the runs is a column, and each
     run contributes its member nearest the group's median (NaN if it has none).
     """
-    pooled = np.sort(np.concatenate([d for d in detected if d.size]))
-    if pooled.size == 0:
+    found = [d for d in detected if d.size]
+    if not found:  # no run's forcing holds a sine
         return np.zeros((len(detected), 0))
+    pooled = np.sort(np.concatenate(found))
     breaks = np.flatnonzero(np.diff(pooled) > tolerance * pooled[1:]) + 1
     columns = []
     for group in np.split(pooled, breaks):
@@ -1025,6 +1026,9 @@ def fit_command(args) -> int:
     points = None
     if frequencies is not None or runs.forcing is not None:
         points = fourier_points(runs, frequencies=frequencies)
+        if points is None:
+            print(f"pvid fit: no sine stands out in the forcing '{args.forcing}' of at least half the runs: no "
+                  "Fourier points (--frequencies gives them)", file=sys.stderr)
     long_batch = runs.n_runs > CHUNK
     if long_batch:
         progress(f"loaded {runs.n_runs} runs (dt = {runs.dt:.6g} s); fitting {model}")

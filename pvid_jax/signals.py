@@ -370,17 +370,38 @@ def _min_crest_phases(whole, amps, duration, dt) -> np.ndarray:
 
 
 def detect_frequencies(
-    x, dt: float, *, max_sines: int = 12, min_power_fraction: float = 1e-3, cluster_level: float = 0.01
+    x,
+    dt: float,
+    *,
+    max_sines: int = 12,
+    min_power_fraction: float = 1e-3,
+    min_band_fraction: float = 0.01,
+    prominence: float = 30.0,
+    merge_within: float = 0.1,
+    cluster_level: float = 0.01,
 ) -> DetectedSines:
     """Find the sines in a record whose frequencies may drift slowly: the seed's salvage.
 
     The record (mean removed, Hann-windowed so that leakage skirts do not pose as sines) is
     Fourier transformed with 8x zero padding. Drifting sines show as clusters of power rather
     than sharp spikes; a cluster is the run of contiguous bins around a local peak whose power
-    is at least ``cluster_level`` times the peak's. Its frequency is the power-weighted average
-    over the cluster, which for a slowly drifting sine is its (window-weighted) average
-    instantaneous frequency. Clusters are kept in order of power, at most ``max_sines``, while
-    they hold at least ``min_power_fraction`` of the total power; each gets the longest segment
+    is at least ``cluster_level`` times the peak's, cut at a valley between two peaks. Two
+    touching clusters whose frequencies are within ``merge_within`` (relative) are one drifting
+    sine cut at a shallow dip; separate sines that close are resolved only by a gap between
+    them. A cluster's frequency is its power-weighted average, which for a slowly drifting sine
+    is its (window-weighted) average instantaneous frequency.
+
+    A cluster is a sine when
+    - it holds at least ``min_band_fraction`` of the clusters' power within an octave (and at
+      least 8 frequency bins of 2π/T) either side of it: the window's sidelobes and a drift's
+      sidebands beside a strong sine fail this;
+    - its peak stands ``prominence`` times above the record's median power (the noise floor),
+      and, unless it holds ``min_power_fraction`` of the record's power, above the median
+      power within an octave (at least 16 bins) either side (coloured noise).
+
+    So the weak high sines of a forcing whose amplitudes fall with frequency (Table 2's fall
+    300 times) are found where they stand above the floor, not only those that hold a fixed
+    share of the total. The strongest ``max_sines`` are kept; each gets the longest segment
     from the record's start holding a whole number of its cycles.
 
     Args:
@@ -402,26 +423,32 @@ def detect_frequencies(
     power = np.abs(np.fft.rfft((x - x.mean()) * np.hanning(n_samples), n_fft)) ** 2
     power[0] = 0.0  # what is left of the mean is not a sine
     omega = 2 * np.pi * np.fft.rfftfreq(n_fft, dt)
+    resolution = 2 * np.pi / (n_samples * dt)
     total = power.sum()
     if total == 0:
         raise ValueError("x is constant: it holds no sines")
 
-    interior = np.arange(1, power.size - 1)
-    is_peak = (power[interior] > power[interior - 1]) & (power[interior] >= power[interior + 1])
-    peaks = interior[is_peak]
-    peaks = peaks[np.argsort(power[peaks])[::-1]]
-    taken = np.zeros(power.size, bool)
+    spans = _merged_clusters(power, omega, cluster_level, merge_within)
+    cluster_power = np.array([power[lo : hi + 1].sum() for lo, hi in spans])
+    frequencies = np.array([np.sum(omega[lo : hi + 1] * power[lo : hi + 1]) for lo, hi in spans]) / cluster_power
+    peaks = np.array([power[lo : hi + 1].max() for lo, hi in spans])
+    cumulative = np.concatenate([[0.0], np.cumsum(cluster_power)])  # spans ascend in frequency
+
+    def around(w, bins):
+        return min(w / 2, w - bins * resolution), max(2 * w, w + bins * resolution)
+
+    floor = np.median(power[1:])
     found = []  # (frequency, power fraction)
-    for peak in peaks:
-        if taken[peak]:
+    for w, p, peak in zip(frequencies, cluster_power, peaks):
+        lo, hi = around(w, 8)
+        band = cumulative[np.searchsorted(frequencies, hi, "right")] - cumulative[np.searchsorted(frequencies, lo)]
+        if p < min_band_fraction * band or peak < prominence * floor:
             continue
-        lo = _cluster_edge(power, taken, peak, -1, cluster_level)
-        hi = _cluster_edge(power, taken, peak, +1, cluster_level)
-        taken[lo : hi + 1] = True
-        cluster = power[lo : hi + 1]
-        fraction = cluster.sum() / total
-        if fraction >= min_power_fraction:
-            found.append((np.sum(omega[lo : hi + 1] * cluster) / cluster.sum(), fraction))
+        if p < min_power_fraction * total:
+            lo, hi = around(w, 16)
+            if peak < prominence * np.median(power[(omega >= lo) & (omega <= hi)]):
+                continue
+        found.append((w, p / total))
     found.sort(key=lambda f: -f[1])
     found = [f for f in found if whole_cycle_segment(f[0], n_samples, dt)[0] >= 1][:max_sines]
     found.sort(key=lambda f: f[0])
@@ -433,6 +460,33 @@ def detect_frequencies(
         segment_samples=np.atleast_1d(segment),
         cycles=np.atleast_1d(cycles),
     )
+
+
+def _merged_clusters(power, omega, cluster_level, merge_within):
+    """Bin spans ``(lo, hi)`` of the spectrum's clusters, ascending: every local peak's
+    (:func:`_cluster_edge`, strongest first), then touching spans whose power-weighted
+    frequencies are within ``merge_within`` of each other joined."""
+    interior = np.arange(1, power.size - 1)
+    is_peak = (power[interior] > power[interior - 1]) & (power[interior] >= power[interior + 1])
+    peaks = interior[is_peak]
+    peaks = peaks[np.argsort(power[peaks])[::-1]]
+    taken = np.zeros(power.size, bool)
+    spans = []
+    for peak in peaks:
+        if taken[peak]:
+            continue
+        lo = _cluster_edge(power, taken, peak, -1, cluster_level)
+        hi = _cluster_edge(power, taken, peak, +1, cluster_level)
+        taken[lo : hi + 1] = True
+        spans.append((lo, hi))
+    centre = lambda lo, hi: np.sum(omega[lo : hi + 1] * power[lo : hi + 1]) / power[lo : hi + 1].sum()
+    merged = []
+    for lo, hi in sorted(spans):
+        if merged and lo == merged[-1][1] + 1 and abs(centre(lo, hi) / centre(*merged[-1]) - 1) <= merge_within:
+            merged[-1] = (merged[-1][0], hi)
+        else:
+            merged.append((lo, hi))
+    return merged
 
 
 def _cluster_edge(power, taken, peak, step, cluster_level, valley_ratio=0.5):

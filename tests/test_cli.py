@@ -22,7 +22,7 @@ import pytest
 import scipy.optimize
 import scipy.stats
 
-from pvid_jax import synthetic
+from pvid_jax import Runs, synthetic
 
 # --------------------------------------------------------------------------- helpers
 
@@ -223,10 +223,9 @@ def test_reproduce_table3_and_fourier_frequencies(reproduced, campaign_truth):
     assert "Table 3: least-squares identification" in result.stdout
     assert re.search(r"^a1\s+\|\s+\S+\s+1\.50\s", result.stdout, re.M)  # the seed's 1.50 printed beside ours
     # the Fourier points sit at the forcing's true (drifting, rms 3 %) frequencies
+    # (all eight, as the seed found in its flight records; before 2026-12-21 the five strongest)
     found = np.array(results["fourier"]["frequencies_rad_s"], float)
-    assert found.size >= 4
-    nearest = np.min(np.abs(found[:, None] / synthetic.FLIGHT_FREQUENCIES[None, :] - 1), axis=1)
-    assert np.all(nearest < 0.03), found
+    np.testing.assert_allclose(found, synthetic.FLIGHT_FREQUENCIES, rtol=0.03)
 
 
 # --------------------------------------------------------------------------- pvid fit on simulated CSV files
@@ -241,6 +240,21 @@ def clean_campaign():
 @pytest.fixture(scope="module")
 def campaign_folder(tmp_path_factory, clean_campaign):
     return write_runs(tmp_path_factory.mktemp("fit") / "runs", clean_campaign)
+
+
+def test_a_forcing_without_sines_gives_no_fourier_points_and_says_so(clean_campaign, tmp_path):
+    # a random disturbance channel given as the forcing: no sine stands out in it (before, the
+    # empty detection crashed with "need at least one array to concatenate")
+    runs = clean_campaign.select([0, 1])
+    noise = np.random.default_rng(2).standard_normal(runs.forcing.shape)
+    runs = Runs(input=runs.input, output=runs.output, dt=runs.dt, forcing=noise, names=runs.names,
+                conditions=runs.conditions)
+    folder = write_runs(tmp_path / "noise", runs)
+    result = pvid_in_process("fit", folder, "--input", "e", "--output", "beta", "--forcing", "forcing",
+                             "--model", "arx:8", "--json", tmp_path / "fit.json")
+    assert result.returncode == 0, result.stderr
+    assert "no sine stands out in the forcing 'forcing'" in result.stderr
+    assert "fourier" not in json.loads((tmp_path / "fit.json").read_text())
 
 
 def test_fit_json_document_and_report(campaign_folder, clean_campaign, tmp_path):

@@ -9,6 +9,7 @@ from scipy import signal
 
 from seed_tables import TABLE2 as TABLE2_PRINTED
 
+from pvid_jax import synthetic
 from pvid_jax.signals import TABLE2, TABLE2_RUN_LENGTH, detect_frequencies, sum_of_sines, whole_cycle_segment
 
 DT = 1.0 / 12.0
@@ -214,11 +215,49 @@ def test_detect_recovers_average_of_drifting_frequencies(kind, relative_drift):
 def test_detect_exact_sines_and_power_fractions():
     sines = sum_of_sines(TABLE2_RUN_LENGTH, DT, seed=2)
     found = detect_frequencies(sines.sample(DT), DT)
-    # Table 2's sines above 1e-3 of the power: the first six (the seventh holds 3.8e-4).
+    # all eleven of Table 2's sines, down to the last, which holds 5.5e-6 of the power (300 times
+    # smaller in amplitude than the first): before 2026-12-21 only the six above 1e-3 of the power
     share = sines.amplitudes**2 / np.sum(sines.amplitudes**2)
-    assert found.frequencies.size == 6
-    np.testing.assert_allclose(found.frequencies, sines.frequencies[:6], atol=2e-4)
-    np.testing.assert_allclose(found.power_fraction, share[:6], rtol=0.02)
+    assert found.frequencies.size == 11
+    np.testing.assert_allclose(found.frequencies, sines.frequencies, atol=2e-4)
+    np.testing.assert_allclose(found.power_fraction, share, rtol=0.02)
+
+
+def test_detect_finds_the_campaigns_weak_drifting_sines_and_no_sidebands():
+    # The simulated campaign's drive: the eight flight frequencies, each wandering in frequency
+    # (rms 3 %) and amplitude; the truth is their average frequencies. The highest two hold
+    # 1e-4 to 3e-4 of the power, and a strong sine's amplitude wander puts sidebands at up to
+    # 1 % of its power beside it (0.34 rad/s beside 0.18).
+    runs = synthetic.campaign()
+    complete = extra = 0
+    for i in range(runs.n_runs):
+        found = detect_frequencies(runs.forcing[i], runs.dt).frequencies
+        near = np.abs(found[:, None] / synthetic.FLIGHT_FREQUENCIES[None, :] - 1) < 0.06
+        complete += bool(np.all(np.any(near, axis=0)))
+        extra += int(np.sum(~np.any(near, axis=1)))
+    # measured: 42 of 43 complete (one run's 0.79 and 1.00 rad/s drift into one cluster), one
+    # extra frequency in all; before 2026-12-21 no run was complete (5 or 6 found) and 15 extra
+    assert complete >= 40
+    assert extra <= 3
+
+
+@pytest.mark.parametrize("snr_db", [40, 20])
+def test_detect_stands_sines_above_the_noise_floor(snr_db):
+    rng = np.random.default_rng(4)
+    assert detect_frequencies(rng.standard_normal(4000), DT).frequencies.size == 0  # noise alone
+    sines = sum_of_sines(TABLE2_RUN_LENGTH, DT, seed=2)
+    x = sines.sample(DT)
+    noisy = x + rng.standard_normal(x.size) * x.std() * 10 ** (-snr_db / 20)
+    found = detect_frequencies(noisy, DT).frequencies
+    near = np.abs(found[:, None] / sines.frequencies[None, :] - 1) < 0.01
+    assert not np.any(~np.any(near, axis=1))  # nothing but Table 2's sines
+    # Hann window: a sine's peak power (A N / 4)² against the noise's mean sigma² 3N/8, so it
+    # stands 30 median (ln 2 means) noise powers up where A > 11 sigma / sqrt(N); with a
+    # margin, every sine with A > 25 sigma / sqrt(N) is found (at 40 dB nine of the eleven, at 20 dB four)
+    sigma = x.std() * 10 ** (-snr_db / 20)
+    clear = sines.amplitudes > 25 * sigma / np.sqrt(x.size)
+    assert np.all(np.any(near, axis=0)[clear])
+    assert np.sum(clear) == {40: 9, 20: 4}[snr_db]
 
 
 def test_whole_cycle_segment_examples():
