@@ -673,11 +673,17 @@ def _find_time_column(table: _Table):
 
 
 def _decimals(t: np.ndarray):
-    """The number of decimals the values are rounded to (0-6), or None when they are not."""
-    scale = max(1.0, float(np.max(np.abs(t))))
+    """The number of decimals the values are rounded to (0-6), or None when they are not.
+
+    Judged on the times since the first, within the float64 resolution of the values: an
+    epoch clock (t ~ 1.7e9 s) written to the millisecond is rounded to 3 decimals, not 0
+    (a tolerance relative to |t| took it for whole seconds, and then a lost sample for rounding).
+    """
+    since = t - t[0]
+    tolerance = max(1e-9 * max(1.0, float(np.max(np.abs(since)))), 16 * np.finfo(float).eps * float(np.max(np.abs(t))))
     for k in range(7):
         q = 10.0 ** -k
-        if np.max(np.abs(t / q - np.round(t / q))) * q <= 1e-9 * scale:
+        if np.max(np.abs(since / q - np.round(since / q))) * q <= tolerance:
             return k
     return None
 

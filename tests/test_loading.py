@@ -863,3 +863,18 @@ def test_a_first_row_counting_the_columns_is_not_read_as_a_sample(tmp_path):
     write(tmp_path / "frame.csv", "\n".join(rows) + "\n")  # the header row deleted: loads
     runs = load_runs(tmp_path / "frame.csv", input="u", output="y", columns="u,y,r", dt=DT)
     np.testing.assert_array_equal(runs.input[0], signals["u"])
+
+
+def test_an_epoch_clock_to_the_millisecond_still_shows_a_lost_sample(tmp_path):
+    # 60 Hz stamped by a Unix clock (t ~ 1.7e9 s) to 3 decimals: with dt= the rounding is
+    # allowed, a lost sample is not (it was taken for rounding to whole seconds and loaded)
+    signals = make_signals(400)
+    t = 1.718e9 + np.arange(400) / 60.0
+    rows = [f"{tk:.3f},{float(u)!r},{float(y)!r}" for tk, u, y in zip(t, signals["u"], signals["y"])]
+    write(tmp_path / "clock.csv", "time,u,y\n" + "\n".join(rows) + "\n")
+    runs = load_runs(tmp_path / "clock.csv", input="u", output="y", dt=1 / 60)
+    np.testing.assert_array_equal(runs.input[0], signals["u"])
+    write(tmp_path / "clock.csv", "time,u,y\n" + "\n".join(rows[:200] + rows[201:]) + "\n")
+    with pytest.raises(DataError, match=r"clock\.csv: the time column 'time' does not follow k\*dt .* rounding to 3 "
+                                        r"decimal\(s\)"):
+        load_runs(tmp_path / "clock.csv", input="u", output="y", dt=1 / 60)
