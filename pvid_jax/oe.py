@@ -1723,6 +1723,11 @@ def _prepare_data(runs: Runs, cfg: _Config, burn_in_samples: int):
     if np.any(~(scale > 0)):
         bad = int(np.flatnonzero(~np.all(scale > 0, axis=1))[0])
         raise DataError(f"run {runs.names[bad]!r}: the output is constant over the fitted samples")
+    drive, role = (forcing, "forcing") if cfg.closed_loop else (runs.input, "input")
+    held = np.ptp(np.where(runs.mask, drive, drive[:, :1]), axis=1) == 0
+    if np.any(held):
+        raise DataError(f"run {runs.names[int(np.flatnonzero(held)[0])]!r}: the {role} is constant over the run: it "
+                        "excites nothing, so the model cannot be identified from it")
     return {"u": runs.input, "y": measured, "f": forcing, "weight": weight, "scale": scale,
             "burn_in": np.full(runs.n_runs, burn_in_samples * runs.dt)}
 

@@ -7,7 +7,7 @@ import scipy.signal
 from analytic import DT, crossover_runs
 
 from pvid_jax import synthetic
-from pvid_jax.runs import Runs
+from pvid_jax.runs import DataError, Runs
 from pvid_jax.models import get_model
 from pvid_jax.oe import _pade_phase_error_deg, _physical_batch, fit_oe
 
@@ -309,3 +309,17 @@ def test_a_pade_delay_on_a_model_without_one_is_the_model_itself():
                                   forcing_enters="error", plant=None, loop_pade_order=6, dt=DT, ridge=1e-9)
     for plain, approximated in zip(_continuous(z, config(0)), _continuous(z, config(3))):
         np.testing.assert_array_equal(np.asarray(approximated), np.asarray(plain))
+
+
+def test_a_run_whose_input_or_output_is_constant_is_refused_by_name():
+    # an input held at zero excites nothing: it came back converged, wc at its start and a
+    # standard error of 1e-15; a constant output has nothing to fit
+    runs = crossover_runs(2.0, 0.2, seeds=[1, 2])
+    held = Runs(input=np.stack([runs.input[0], np.zeros(runs.n_samples)]), output=runs.output, dt=runs.dt,
+                names=("moving", "held"), conditions=runs.conditions)
+    with pytest.raises(DataError, match="run 'held': the input is constant over the run: it excites nothing"):
+        fit_oe(held, model="crossover", starts=2)
+    flat = Runs(input=runs.input, output=np.stack([runs.output[0], np.full(runs.n_samples, 3.0)]), dt=runs.dt,
+                names=("moving", "flat"), conditions=runs.conditions)
+    with pytest.raises(DataError, match="run 'flat': the output is constant over the fitted samples"):
+        fit_oe(flat, model="crossover", starts=2)
