@@ -878,6 +878,11 @@ def _read_text(file: Path, name: str, column_names, sep):
     cells = [cell for cell in first if cell]
     # a header when most of its cells are not numbers: a data row with one 'NA' is still data
     header_row = 2 * sum(not _is_number(cell, decimal_comma) for cell in cells) > len(cells)
+    if header_row and column_names is not None and any(_is_number(cell, decimal_comma) for cell in cells):
+        # columns= replaces a header; this row could as well be a sample with missing values
+        raise DataError(f"{name}: line {numbers[0]} ({content[0][1].strip()!r}) holds numbers and text: a header "
+                        "(which columns= replaces) or a sample with values missing; make it a # comment or delete "
+                        "it if it is a header, fill the values if it is a sample")
     if header_row:
         header, header_source = first, (numbers[0], content[0][1].strip())
         rows, numbers = rows[1:], numbers[1:]
@@ -896,15 +901,16 @@ def _read_text(file: Path, name: str, column_names, sep):
             raise DataError(f"{name}: line {numbers[0]} ({content[0][1].strip()!r}) has no value in column "
                             f"{filled[0] + 1}, which every other row fills: a header of numbers (e.g. a pandas "
                             "index) or a lost value; delete the row or make it a # comment, or fill the value")
-        # the column numbers 0, 1, 2, ... (or 1, 2, 3, ...) over rows that are not all whole
-        # numbers: a header of numbers (pandas' DataFrame(array).to_csv(index=False)), not a sample
-        whole = lambda row: all(cell.isdigit() for cell in row if cell)
-        counted = [int(cell) for cell in first] if len(first) >= 2 and all(cell.isdigit() for cell in first) else []
-        if counted and counted in (list(range(len(first))), list(range(1, len(first) + 1))) and not whole(rows[1]):
+        # the column numbers 0, 1, 2, ... (or 1, 2, 3, ...): a header of numbers (pandas'
+        # DataFrame(array).to_csv(index=False)); over whole numbers only from three columns on
+        whole = all(cell.isdigit() for cell in rows[1] if cell)
+        counted = [int(cell) for cell in first] if all(cell.isdigit() for cell in first) else []
+        if (len(counted) >= (3 if whole else 2)
+                and counted in (list(range(len(first))), list(range(1, len(first) + 1)))):
             raise DataError(f"{name}: line {numbers[0]} ({content[0][1].strip()!r}) counts the columns, "
-                            f"{counted[0]} to {counted[-1]}, where the next rows hold measurements: a header of "
-                            "numbers (e.g. pandas' to_csv of an unnamed frame), not a sample; delete the row or make "
-                            "it a # comment")
+                            f"{counted[0]} to {counted[-1]}: a header of numbers (e.g. pandas' to_csv of an unnamed "
+                            "frame), not a sample; delete the row or make it a # comment (if it is a sample, put a "
+                            "header row naming the columns above it)")
 
     # Rows of separators only at the end are spreadsheet leftovers.
     while rows and not any(rows[-1]):

@@ -854,12 +854,17 @@ def test_a_first_row_counting_the_columns_is_not_read_as_a_sample(tmp_path):
     for header in ("0,1,2", "1,2,3"):
         write(tmp_path / "frame.csv", header + "\n" + "\n".join(rows) + "\n")
         with pytest.raises(DataError, match=rf"frame\.csv: line 1 \('{header}'\) counts the columns, "
-                                            rf"{header[0]} to {header[-1]}, .* a header of numbers"):
+                                            rf"{header[0]} to {header[-1]}: a header of numbers"):
             load_runs(tmp_path / "frame.csv", input="u", output="y", columns="u,y,r", dt=DT)
-    # whole numbers in every row are data (counts, a sample index): the first row is a sample
-    write(tmp_path / "counts.csv", "0,1,2\n1,5,3\n2,4,8\n" + "\n".join(f"{k + 3},{k % 7},{k % 5}" for k in range(60)))
-    runs = load_runs(tmp_path / "counts.csv", input="u", output="y", columns="k,u,y", dt=DT)
-    np.testing.assert_array_equal(runs.input[0][:3], [1.0, 5.0, 4.0])
+    # over whole numbers (counts) too: it was read as a sample (u = 1, y = 2)
+    counts = "\n".join(f"{k},{(13 * k) % 7},{k % 5}" for k in range(60))
+    write(tmp_path / "counts.csv", "0,1,2\n" + counts)
+    with pytest.raises(DataError, match=r"counts\.csv: line 1 \('0,1,2'\) counts the columns"):
+        load_runs(tmp_path / "counts.csv", input="u", output="y", columns="k,u,y", dt=DT)
+    # such a sample, under a header naming the columns, is a sample
+    write(tmp_path / "counts.csv", "k,u,y\n0,1,2\n" + counts)
+    runs = load_runs(tmp_path / "counts.csv", input="u", output="y", dt=DT)
+    np.testing.assert_array_equal(runs.input[0][:3], [1.0, 0.0, 6.0])
     write(tmp_path / "frame.csv", "\n".join(rows) + "\n")  # the header row deleted: loads
     runs = load_runs(tmp_path / "frame.csv", input="u", output="y", columns="u,y,r", dt=DT)
     np.testing.assert_array_equal(runs.input[0], signals["u"])
@@ -878,3 +883,16 @@ def test_an_epoch_clock_to_the_millisecond_still_shows_a_lost_sample(tmp_path):
     with pytest.raises(DataError, match=r"clock\.csv: the time column 'time' does not follow k\*dt .* rounding to 3 "
                                         r"decimal\(s\)"):
         load_runs(tmp_path / "clock.csv", input="u", output="y", dt=1 / 60)
+
+
+def test_a_first_row_of_numbers_and_text_is_neither_dropped_nor_guessed_with_columns(tmp_path):
+    # no header, first sample with values missing ('NA'): with columns= it was taken for a
+    # header (most cells text) and dropped, 99 samples of 100 and every sample shifted
+    signals = make_signals(100)
+    rows = [f"{float(t)!r},{float(u)!r},{float(y)!r}" for t, u, y in zip(signals["time"], signals["u"], signals["y"])]
+    write(tmp_path / "gaps.csv", "0.0,NA,NA\n" + "\n".join(rows[1:]) + "\n")
+    with pytest.raises(DataError, match=r"gaps\.csv: line 1 \('0\.0,NA,NA'\) holds numbers and text: a header"):
+        load_runs(tmp_path / "gaps.csv", input="u", output="y", columns="time,u,y")
+    write(tmp_path / "gaps.csv", "#\n" + "\n".join(rows) + "\n")  # filled: loads every sample
+    runs = load_runs(tmp_path / "gaps.csv", input="u", output="y", columns="time,u,y")
+    np.testing.assert_array_equal(runs.input[0], signals["u"])
