@@ -497,9 +497,10 @@ def _apply_manifest(entries, manifest_path, loaded, selection):
         if not entry.path.exists():
             problems.append(SkippedFile(entry.file, f"listed in the manifest {shown} (line {entry.line}) but the file "
                                                     "does not exist; fix the name or remove the line"))
-        elif selection.is_folder and entry.path not in considered and entry.path.parent == selection.root.resolve():
-            # Every data file of the folder is loaded, so a listed file of the folder that was not
-            # is of a kind never read. Files elsewhere belong to other loads of the same manifest.
+        elif selection.is_folder and entry.path not in considered and entry.path.is_relative_to(selection.root.resolve()):
+            # Every data file directly in the folder is loaded, so a listed file in it or below it
+            # that was not is of a kind, or in a place, never read. Files elsewhere belong to
+            # other loads of the same manifest.
             problems.append(SkippedFile(entry.file, f"listed in the manifest {shown} (line {entry.line}) but not "
                                                     "loaded: only .csv, .tsv, .npz and .mat files directly in the "
                                                     "folder are read; give the files as a list or a glob instead"))

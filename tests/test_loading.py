@@ -896,3 +896,15 @@ def test_a_first_row_of_numbers_and_text_is_neither_dropped_nor_guessed_with_col
     write(tmp_path / "gaps.csv", "#\n" + "\n".join(rows) + "\n")  # filled: loads every sample
     runs = load_runs(tmp_path / "gaps.csv", input="u", output="y", columns="time,u,y")
     np.testing.assert_array_equal(runs.input[0], signals["u"])
+
+
+def test_a_listed_file_in_a_subfolder_is_reported_not_left_out(tmp_path):
+    # a folder load reads the files directly in it; one its manifest lists below it was
+    # silently left out (the run fitted without it)
+    signals = make_signals()
+    (tmp_path / "q" / "sub").mkdir(parents=True)
+    write(tmp_path / "q" / "sub" / "r1.csv", csv_text(signals))
+    write(tmp_path / "q" / "r2.csv", csv_text(signals))
+    write(tmp_path / "q" / "runs.csv", "file,condition\nsub/r1.csv,3g\nr2.csv,level\n")
+    with pytest.raises(DataError, match=r"sub/r1\.csv: listed in the manifest .* \(line 2\) but not loaded"):
+        load_one(tmp_path / "q")
