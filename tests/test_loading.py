@@ -908,3 +908,14 @@ def test_a_listed_file_in_a_subfolder_is_reported_not_left_out(tmp_path):
     write(tmp_path / "q" / "runs.csv", "file,condition\nsub/r1.csv,3g\nr2.csv,level\n")
     with pytest.raises(DataError, match=r"sub/r1\.csv: listed in the manifest .* \(line 2\) but not loaded"):
         load_one(tmp_path / "q")
+
+
+def test_a_utf8_mark_before_windows_encoded_text_is_not_part_of_the_first_name(tmp_path):
+    # the cp1252 fallback kept the mark, so 'time' was not found and never checked
+    signals = make_signals()
+    text = csv_text(signals).replace("# recorded by a test\n# second comment\n", "")
+    text = text.replace("\n", "\n# stick in \xb0\n", 1)  # the header, then a comment in cp1252
+    (tmp_path / "marked.csv").write_bytes(b"\xef\xbb\xbf" + text.encode("cp1252"))
+    runs = load_runs(tmp_path / "marked.csv", input="u", output="y")
+    assert runs.dt == pytest.approx(DT)
+    np.testing.assert_array_equal(runs.input[0], signals["u"])
