@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numbers
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -9,6 +10,24 @@ import numpy as np
 
 class DataError(ValueError):
     """Bad input data. The message names the run (file), the column and what is wrong."""
+
+
+def _samples(values, column: str) -> np.ndarray:
+    """``[runs, samples]`` float64 of real numbers, refusing complex, text and 3-D arrays."""
+    array = np.asarray(values)
+    if np.iscomplexobj(array):
+        raise DataError(f"{column} is complex ({array.dtype}); samples must be real numbers")
+    if array.dtype.kind not in "biuf":
+        raise DataError(f"{column} must hold numbers, got dtype {array.dtype}")
+    if array.ndim > 2:
+        raise DataError(f"{column} has shape {array.shape}; it must be [runs, samples]")
+    return np.atleast_2d(array.astype(np.float64))
+
+
+def _labels(values, what: str) -> tuple:
+    if isinstance(values, (str, bytes)):
+        raise DataError(f"{what} must be a sequence with one label per run, not the single string {values!r}")
+    return tuple(values)
 
 
 @dataclass(frozen=True, eq=False)
@@ -39,22 +58,30 @@ class Runs:
     truth: tuple[dict, ...] | None = field(default=None, repr=False)
 
     def __post_init__(self):
-        u = np.atleast_2d(np.asarray(self.input, dtype=np.float64))
-        y = np.atleast_2d(np.asarray(self.output, dtype=np.float64))
+        u = _samples(self.input, "input")
+        y = _samples(self.output, "output")
         if u.shape != y.shape:
             raise DataError(f"input has shape {u.shape} but output has shape {y.shape}; both must be [runs, samples]")
-        mask = np.ones(u.shape, bool) if self.mask is None else np.atleast_2d(np.asarray(self.mask, bool))
+        if u.shape[0] == 0 or u.shape[1] == 0:
+            raise DataError(f"input and output have shape {u.shape}: no runs or no samples")
+        mask = np.ones(u.shape, bool)
+        if self.mask is not None:
+            given = np.atleast_2d(np.asarray(self.mask))
+            if given.dtype != bool and not (given.dtype.kind in "iu" and np.all((given == 0) | (given == 1))):
+                raise DataError(f"mask must be boolean (True on real samples), got dtype {given.dtype}")
+            mask = given.astype(bool)
         if mask.shape != u.shape:
             raise DataError(f"mask has shape {mask.shape}, expected {u.shape}")
         forcing = None
         if self.forcing is not None:
-            forcing = np.atleast_2d(np.asarray(self.forcing, dtype=np.float64))
+            forcing = _samples(self.forcing, "forcing")
             if forcing.shape != u.shape:
                 raise DataError(f"forcing has shape {forcing.shape}, expected {u.shape}")
-        if not (np.isfinite(self.dt) and self.dt > 0):
+        if not (isinstance(self.dt, numbers.Real) and not isinstance(self.dt, bool) and np.isfinite(self.dt)
+                and self.dt > 0):
             raise DataError(f"dt must be a positive number of seconds, got {self.dt!r}")
-        names = tuple(self.names)
-        conditions = tuple(self.conditions)
+        names = _labels(self.names, "names")
+        conditions = _labels(self.conditions, "conditions")
         if len(names) != u.shape[0] or len(conditions) != u.shape[0]:
             raise DataError(f"{u.shape[0]} runs but {len(names)} names and {len(conditions)} conditions")
         if self.truth is not None and len(self.truth) != u.shape[0]:
@@ -103,8 +130,9 @@ class Runs:
         The result is trimmed to its own longest run, so one run selected alone has
         exactly the arrays it would have had if it had been loaded alone.
         """
-        idx = np.arange(self.n_runs)[index]
-        idx = np.atleast_1d(idx)
+        idx = np.atleast_1d(np.arange(self.n_runs)[index])
+        if idx.size == 0:
+            raise DataError(f"select({index!r}) selects none of the {self.n_runs} runs")
         keep = int(self.mask[idx].sum(axis=1).max())
         pick = lambda a: None if a is None else a[idx, :keep]
         return Runs(

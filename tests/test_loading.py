@@ -710,6 +710,31 @@ def test_runs_refuse_a_mask_with_a_hole_and_a_non_finite_real_sample():
     assert np.all(runs.input[1, 40:] == u[1, 39])  # padding becomes the last real value, as stack_runs pads
 
 
+def test_runs_refuse_what_numpy_would_quietly_convert():
+    # each was accepted and read as something else: a string of conditions as one per
+    # character, complex samples as their real part, the mask string "False" as True
+    u = np.sin(np.arange(50) * 0.1)[None].repeat(2, 0)
+    base = dict(input=u, output=2 * u, dt=0.1, names=("a", "b"), conditions=("3g", "3g"))
+    cases = [
+        (dict(conditions="3g"), "conditions must be a sequence with one label per run, not the single string '3g'"),
+        (dict(names="ab"), "names must be a sequence with one label per run, not the single string 'ab'"),
+        (dict(input=u + 1j * u), r"input is complex \(complex128\); samples must be real numbers"),
+        (dict(output=np.full(u.shape, "1.0")), "output must hold numbers, got dtype <U3"),
+        (dict(mask=np.full(u.shape, "False")), "mask must be boolean .* got dtype <U5"),
+        (dict(mask=np.full(u.shape, 0.5)), "mask must be boolean .* got dtype float64"),
+        (dict(input=u[None], output=2 * u[None]), r"input has shape \(1, 2, 50\); it must be \[runs, samples\]"),
+        (dict(dt="0.1"), "dt must be a positive number of seconds, got '0.1'"),
+        (dict(input=np.zeros((0, 50)), output=np.zeros((0, 50)), names=(), conditions=()), "no runs or no samples"),
+    ]
+    for change, message in cases:
+        with pytest.raises(DataError, match=message):
+            Runs(**{**base, **change})
+    runs = Runs(mask=np.ones(u.shape, int), **base)  # 0/1 integers are a mask
+    assert runs.lengths.tolist() == [50, 50]
+    with pytest.raises(DataError, match=r"select\(\[\]\) selects none of the 2 runs"):
+        runs.select([])
+
+
 def test_a_time_window_keeps_exactly_its_samples_and_refuses_what_a_run_lacks():
     # Runs.between(start, stop): samples k with start <= k dt < stop, against NumPy slicing
     rng = np.random.default_rng(3)
