@@ -61,6 +61,8 @@ import glob as globlib
 import os
 import re
 import warnings
+import zipfile
+import zlib
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -1063,20 +1065,26 @@ def _variables_table(name, variables: dict, column_names, kind: str):
 
 def _read_npz(file: Path, name: str, column_names):
     try:
-        data = np.load(file, allow_pickle=False)
-        if not isinstance(data, np.ndarray):
-            with data:
-                variables = {key: data[key] for key in data.files}
+        with open(file, "rb") as f:
+            head = f.read(6)
+    except OSError as err:
+        raise DataError(f"{name}: cannot be read ({err.strerror or err})") from None
+    if head.startswith(b"\x93NUMPY"):
+        raise DataError(f"{name}: holds a single .npy array, not an .npz archive of named arrays; "
+                        "save it with numpy.savez(file, time=..., u=..., y=...)")
+    if not head.startswith(b"PK"):
+        raise DataError(f"{name}: is not an NPZ archive (numpy.savez writes a zip file, which this is not); "
+                        "a text table should be named .csv")
+    try:
+        with np.load(file, allow_pickle=False) as data:
+            variables = {key: data[key] for key in data.files}
     except ValueError as err:
         if "pickle" in str(err):
             raise DataError(f"{name}: holds Python objects, which are not read; save plain numeric arrays "
                             "with numpy.savez") from None
         raise DataError(f"{name}: cannot be read as NPZ ({err}); is it a numpy.savez file?") from None
-    except (OSError, EOFError) as err:
-        raise DataError(f"{name}: cannot be read as NPZ ({err}); is it a numpy.savez file?") from None
-    if isinstance(data, np.ndarray):
-        raise DataError(f"{name}: holds a single .npy array, not an .npz archive of named arrays; "
-                        "save it with numpy.savez(file, time=..., u=..., y=...)")
+    except (OSError, EOFError, zipfile.BadZipFile, zlib.error) as err:
+        raise DataError(f"{name}: is a damaged or truncated NPZ archive ({err}); save or copy it again") from None
     return _variables_table(name, variables, column_names, "NPZ")
 
 

@@ -944,3 +944,24 @@ def test_a_utf8_mark_before_windows_encoded_text_is_not_part_of_the_first_name(t
     runs = load_runs(tmp_path / "marked.csv", input="u", output="y")
     assert runs.dt == pytest.approx(DT)
     np.testing.assert_array_equal(runs.input[0], signals["u"])
+
+
+def test_a_damaged_npz_or_a_text_file_named_npz_is_refused_by_name(tmp_path):
+    # a truncated archive escaped as zipfile.BadZipFile (a traceback past --skip-bad), a text
+    # table named .npz was said to hold Python objects
+    signals = make_signals()
+    np.savez(tmp_path / "whole.npz", **signals)
+    raw = (tmp_path / "whole.npz").read_bytes()
+    (tmp_path / "cut.npz").write_bytes(raw[: len(raw) // 2])
+    with pytest.raises(DataError, match=r"cut\.npz: is a damaged or truncated NPZ archive"):
+        load_one(tmp_path / "cut.npz")
+    write(tmp_path / "table.npz", csv_text(signals))
+    with pytest.raises(DataError, match=r"table\.npz: is not an NPZ archive .* a text table should be named \.csv"):
+        load_one(tmp_path / "table.npz")
+    np.save(tmp_path / "one.npy", signals["u"])
+    (tmp_path / "one.npy").rename(tmp_path / "one.npz")
+    with pytest.raises(DataError, match=r"one\.npz: holds a single \.npy array"):
+        load_one(tmp_path / "one.npz")
+    runs, skipped = load_runs_report(tmp_path, input="r - y", output="u", skip_bad=True)  # skipped, not raised
+    assert runs.names == ("whole.npz",)
+    assert sorted(s.file for s in skipped) == ["cut.npz", "one.npz", "table.npz"]
