@@ -453,6 +453,11 @@ def _read_manifest(manifest_path: Path) -> list:
     if "file" not in lowered or "condition" not in lowered:
         raise DataError(f"{shown}: the manifest's header (line {header_line}: {numbered[0][1].strip()!r}) "
                         "must name the columns 'file' and 'condition'")
+    for column in ("file", "condition"):
+        if lowered.count(column) > 1:
+            raise DataError(f"{shown}: the manifest's header (line {header_line}: {numbered[0][1].strip()!r}) "
+                            f"names the column '{column}' {lowered.count(column)} times; which one is meant? "
+                            "rename or remove the others")
     file_col, cond_col = lowered.index("file"), lowered.index("condition")
     entries, seen = [], {}
     for line_no, row in rows[1:]:

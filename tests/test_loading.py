@@ -330,6 +330,12 @@ def test_manifest_needs_file_and_condition_columns(tmp_path):
     with pytest.raises(DataError) as excinfo:
         load_one(tmp_path)
     assert "runs.csv" in message(excinfo) and "'file' and 'condition'" in message(excinfo)
+    # a column named twice was read from its first occurrence, silently
+    for header, twice in (("file,condition,condition", "condition"), ("file,condition,File", "file")):
+        write(tmp_path / "runs.csv", f"{header}\none.csv,3g,level\n")
+        with pytest.raises(DataError, match=rf"runs\.csv: the manifest's header .* names the column '{twice}' 2 "
+                                            "times"):
+            load_one(tmp_path)
 
 
 def test_glob_uses_the_matched_manifest(tmp_path):
