@@ -295,6 +295,8 @@ def fit_arx(runs: Runs, *, entry: int = 8, bias: bool = True, window: tuple[int,
         DataError: a run has too few real samples for the structure (the run is named).
     """
     structure = table1(entry)
+    if not isinstance(bias, (bool, np.bool_)):
+        raise ValueError(f"bias must be True or False; got {bias!r}")
     integrator = structure.fixed_a is not None
     n_free_a = 0 if integrator else structure.n_a
     n_params = n_free_a + structure.n_b + int(bias)

@@ -83,7 +83,7 @@ def fourier_coefficients(runs: Runs, *, frequencies, method: str = "least-square
     """
     if method not in _METHODS:
         raise ValueError(f"unknown method {method!r}; use one of {_METHODS}")
-    omega = _frequency_table(frequencies, runs.n_runs)
+    omega = _some_frequencies(_frequency_table(frequencies, runs.n_runs))
     lengths = runs.lengths
     nyquist = np.pi / runs.dt
     cycles = np.zeros(omega.shape, int)
@@ -147,6 +147,12 @@ def _frequency_table(frequencies, n_runs) -> np.ndarray:
     if omega.ndim == 2 and omega.shape[0] == n_runs:
         return omega.copy()
     raise ValueError(f"frequencies must be [freqs] or [{n_runs} runs, freqs] in rad/s, got shape {omega.shape}")
+
+
+def _some_frequencies(omega: np.ndarray) -> np.ndarray:
+    if not np.any(np.isfinite(omega)):
+        raise ValueError("frequencies holds none: give at least one sine frequency (rad/s)")
+    return omega
 
 
 def _check_separation(omega, duration, name):

@@ -214,6 +214,8 @@ def load_runs_report(
             raise DataError(f"dt must be a positive number of seconds, got {dt!r}")
 
     selection = _select_files(path)
+    if manifest is not None and not isinstance(manifest, (str, os.PathLike)):
+        raise DataError(f"manifest must be a path (str or pathlib.Path), got {manifest!r}")
     manifest_path = Path(manifest) if manifest is not None else selection.manifest
     entries = _read_manifest(manifest_path) if manifest_path is not None else None
 
@@ -286,7 +288,7 @@ def _check_delimiter(delimiter):
     if delimiter is None:
         return None
     key = delimiter.lower() if isinstance(delimiter, str) and len(delimiter) > 1 else delimiter
-    if key not in _DELIMITER_NAMES:
+    if not isinstance(delimiter, str) or key not in _DELIMITER_NAMES:
         allowed = "',', ';', '\\t', ' ' (whitespace), 'comma', 'semicolon', 'tab', 'whitespace'"
         raise DataError(f"delimiter must be one of {allowed}, got {delimiter!r}")
     return _DELIMITER_NAMES[key]
@@ -316,6 +318,8 @@ def _is_manifest_name(p: Path) -> bool:
 
 
 def _select_files(path) -> _Selection:
+    if isinstance(path, bytes):
+        raise DataError(f"path must be a str, a pathlib.Path or a list of them, not bytes ({path!r})")
     if isinstance(path, (str, os.PathLike)):
         text = os.fspath(path)
         p = Path(text).expanduser()

@@ -1887,8 +1887,10 @@ def fit_oe(
         raise ValueError("forcing_enters='plant-input' needs closed_loop=True and a plant")
     if solver not in _SOLVERS:
         raise ValueError(f"Unknown solver: {solver!r}. It needs to be one of {list(_SOLVERS)}")
-    if not cost_tol > 0:
-        raise ValueError(f"cost_tol must be > 0; got {cost_tol!r}")
+    number = lambda v: isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v)
+    for name, value in (("cost_tol", cost_tol), ("rtol", rtol), ("atol", atol)):
+        if not (number(value) and value > 0):
+            raise ValueError(f"{name} must be a number > 0; got {value!r}")
     counts = {"starts": starts, "max_steps": max_steps, "loop_pade_order": loop_pade_order,
               "runs_per_call": runs_per_call, "threads": threads}
     for name, value in counts.items():
@@ -1898,7 +1900,7 @@ def fit_oe(
     if not (np.shape(delay_range) == (2,) and np.all(np.isfinite(np.asarray(delay_range, float)))
             and 0 < delay_range[0] <= delay_range[1]):
         raise ValueError(f"delay_range must be (low, high) s, finite, with 0 < low <= high; got {delay_range!r}")
-    if burn_in is not None and not (np.isfinite(burn_in) and burn_in >= 0):
+    if burn_in is not None and not (number(burn_in) and burn_in >= 0):
         raise ValueError(f"burn_in must be a finite number of seconds >= 0 (or None); got {burn_in!r}")
     plant_key = None if plant is None else _plant_key(plant)
     cfg = _Config(model=cfg_model, hold=hold, pade_order=pade_order, noise=noise, closed_loop=bool(closed_loop),

@@ -256,6 +256,6 @@ TABLE1: dict[int, Table1Entry] = {
 
 def table1(entry: int) -> Table1Entry:
     """The seed's Table 1 row ``entry`` (1-8)."""
-    if entry not in TABLE1:
+    if isinstance(entry, bool) or entry not in TABLE1:  # True == 1 would pick entry 1
         raise ValueError(f"Unknown Table 1 entry: {entry!r}. It needs to be one of {sorted(TABLE1)}")
     return TABLE1[entry]

@@ -328,6 +328,10 @@ def test_information_criteria_equal_numpy_and_scipy_oracles():
     np.testing.assert_allclose(fit.stderr[0], np.sqrt(np.diag(covariance)), rtol=1e-9)
     # the default rows start at the entry's own lag
     assert fit_arx(one_run(y, u), entry=5).n_rows[0] == 598
+    with pytest.raises(ValueError, match="bias must be True or False; got 'no'"):  # was int()'s error
+        fit_arx(one_run(y, u), bias="no")
+    with pytest.raises(ValueError, match="Unknown Table 1 entry: True"):  # True == 1 fitted entry 1
+        fit_arx(one_run(y, u), entry=True)
     with pytest.raises(ValueError, match="first_row.*entry 8's lag 3"):
         fit_arx(one_run(y, u), entry=8, first_row=2)
 

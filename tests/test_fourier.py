@@ -182,6 +182,8 @@ def test_bad_frequencies_raise():
         fourier_coefficients(runs, frequencies=np.ones((2, 4)))
     with pytest.raises(ValueError, match="unknown method"):
         fourier_coefficients(runs, frequencies=[1.0], method="fft")
+    with pytest.raises(ValueError, match="frequencies holds none"):  # was numpy's reshape error
+        fourier_coefficients(runs, frequencies=[])
 
 
 @pytest.mark.parametrize("lag, order", [

@@ -971,3 +971,15 @@ def test_a_damaged_npz_or_a_text_file_named_npz_is_refused_by_name(tmp_path):
     runs, skipped = load_runs_report(tmp_path, input="r - y", output="u", skip_bad=True)  # skipped, not raised
     assert runs.names == ("whole.npz",)
     assert sorted(s.file for s in skipped) == ["cut.npz", "one.npz", "table.npz"]
+
+
+def test_argument_types_are_named_not_left_to_python(tmp_path):
+    # each escaped as a bare TypeError (or, for bytes, "got 116": its first byte)
+    write(tmp_path / "one.csv", csv_text(make_signals()))
+    cases = [(dict(manifest=123), "manifest must be a path .* got 123"),
+             (dict(delimiter=[","]), r"delimiter must be one of .* got \[','\]"),
+             (dict(path=str(tmp_path / "one.csv").encode()), "path must be a str, a pathlib.Path or a list of them, "
+                                                               "not bytes")]
+    for change, message in cases:
+        with pytest.raises(DataError, match=message):
+            load_one(**{"path": tmp_path / "one.csv", **change})

@@ -208,6 +208,9 @@ def test_bad_group_settings_are_refused(keyword, value):
     (dict(delay_range=(0.1, np.inf)), "delay_range must be"),
     (dict(burn_in=np.nan), "burn_in must be a finite"),
     (dict(burn_in=-1.0), "burn_in must be a finite"),
+    (dict(burn_in="1"), "burn_in must be a finite"),  # these two were TypeErrors from the comparison
+    (dict(cost_tol="1e-3"), "cost_tol must be a number > 0; got '1e-3'"),
+    (dict(rtol=0.0), "rtol must be a number > 0"),
     (dict(init={"wc": np.nan, "tau": 0.2}), r"init\['wc'\] must be finite"),
 ])
 def test_bad_fit_settings_are_refused_or_normalised(keywords, message):
