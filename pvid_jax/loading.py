@@ -871,17 +871,29 @@ def _read_text(file: Path, name: str, column_names, sep):
     if not content:
         raise DataError(f"{name}: holds no data rows (only comments or blank lines)")
 
+    excel = re.fullmatch(r"\s*sep=(.)\s*", content[0][1])  # Excel's line naming the separator
+    if excel:
+        sep = _check_delimiter(excel.group(1)) if sep is None else sep
+        content = content[1:]
+        if not content:
+            raise DataError(f"{name}: holds no data rows (only its 'sep=' line)")
     if sep is None:
         sep = _detect_delimiter(content[0][1])
     rows = [_split(line, sep) for _, line in content]
     numbers = [n for n, _ in content]
-    # A decimal comma is only possible when the comma is not the separator.
-    decimal_comma = sep != "," and any("," in cell for row in rows[:50] for cell in row)
+    # A decimal comma is only possible when the comma is not the separator, and only in a cell
+    # that is a number when read with it (a name or a note may hold a comma).
+    comma = next(((k, cell) for k, row in enumerate(rows) for cell in row
+                  if "," in cell and _is_number(cell, True)), None) if sep != "," else None
+    decimal_comma = comma is not None
     if decimal_comma:  # unless the file also writes decimal points: then ',' may group thousands (1,017)
         point = next(((k, cell) for k, row in enumerate(rows) for cell in row
-                      if "." in cell and _is_number(cell, False)), None)
+                      if "." in cell and (_is_number(cell, False) or _is_number(cell.replace(".", ""), True))),
+                     None)
+        if point is not None and "," in point[1]:
+            raise DataError(f"{name}: line {numbers[point[0]]} writes {point[1]!r}, with '.' grouping thousands; "
+                            "re-export the file with one decimal mark and no thousands separators")
         if point is not None:
-            comma = next((k, cell) for k, row in enumerate(rows) for cell in row if "," in cell)
             raise DataError(f"{name}: line {numbers[comma[0]]} writes {comma[1]!r} and line {numbers[point[0]]} "
                             f"writes {point[1]!r}: the decimal mark is ambiguous (',' may group thousands); "
                             "re-export the file with one decimal mark and no thousands separators")
@@ -900,7 +912,10 @@ def _read_text(file: Path, name: str, column_names, sep):
         header, header_source = first, (numbers[0], content[0][1].strip())
         rows, numbers = rows[1:], numbers[1:]
     elif comment_above is not None:
-        candidate = _split(comment_above[1].lstrip("#").strip(), sep)
+        text = comment_above[1].lstrip("#").strip()
+        candidate = _split(text, sep)
+        if len([c for c in candidate if c]) < 2 and len(text.split()) == len([c for c in first if c]):
+            candidate = text.split()  # '# time u y' above tab- or comma-separated rows, a name per value
         named = [c for c in candidate if c]
         if len(named) >= 2 and not any(_is_number(c, decimal_comma) for c in named):
             header, header_source = candidate, comment_above
@@ -990,17 +1005,16 @@ def _read_text(file: Path, name: str, column_names, sep):
 
     def parse(j_local: int, role: str) -> np.ndarray:
         j = kept[j_local]
-        cells = [row[j] if j < len(row) else "" for row in rows]
-        if decimal_comma:
-            cells = [c.replace(",", ".") for c in cells]
+        written = [row[j] if j < len(row) else "" for row in rows]
+        cells = [c.replace(",", ".") for c in written] if decimal_comma else written
         try:
             return np.array(cells, dtype=np.float64)
         except ValueError:
             pass
         out = np.empty(len(cells))
-        for k, cell in enumerate(cells):
+        for k, cell in enumerate(written):
             try:
-                out[k] = float(cell)
+                out[k] = float(cells[k])
             except ValueError:
                 where = f"sample {k} (line {line_numbers[k]})"
                 if not cell:

@@ -983,3 +983,36 @@ def test_argument_types_are_named_not_left_to_python(tmp_path):
     for change, message in cases:
         with pytest.raises(DataError, match=message):
             load_one(**{"path": tmp_path / "one.csv", **change})
+
+
+def test_separators_and_decimal_marks_are_read_from_the_numbers(tmp_path):
+    signals = make_signals()
+    u, y = signals["u"], signals["y"]
+    rows = lambda sep, mark=".": [sep.join(repr(float(v)).replace(".", mark) for v in (t, a, b))
+                                  for t, a, b in zip(signals["time"], u, y)]
+    cases = {
+        # a comma in a name is no decimal comma (it was refused as an ambiguous decimal mark)
+        "named.tsv": "time\tstick, deg\ty\n" + "\n".join(rows("\t")),
+        # and in a name beside decimal commas
+        "semicolon.csv": "time;stick, deg;y\n" + "\n".join(rows(";", ",")),
+        # a whitespace-separated comment header above tab-separated rows (was 'no header row')
+        "comment.tsv": "# time stick y\n" + "\n".join(rows("\t")),
+        # Excel's first line naming the separator (was read as a one-name header)
+        "excel.csv": "sep=;\ntime;stick;y\n" + "\n".join(rows(";", ",")),
+    }
+    for file, text in cases.items():
+        write(tmp_path / file, text + "\n")
+        stick = "stick, deg" if "stick, deg" in text else "stick"
+        runs = load_runs(tmp_path / file, input=stick, output="y")
+        np.testing.assert_array_equal(runs.input[0], u, err_msg=file)
+        np.testing.assert_array_equal(runs.output[0], y, err_msg=file)
+    # decimal commas first seen after 60 rows of whole numbers (they were 'not a number')
+    whole = "\n".join(f"{k % 3};{k % 5}" for k in range(60))
+    write(tmp_path / "late.csv", "u;y\n" + whole + "\n" + "\n".join(
+        f"{float(a)!r};{float(b)!r}".replace(".", ",") for a, b in zip(u, y)))
+    runs = load_runs(tmp_path / "late.csv", input="u", output="y", dt=DT)
+    np.testing.assert_array_equal(runs.input[0, 60:], u)
+    # '.' grouping thousands beside a decimal comma: named as written, not as '1.000.452'
+    write(tmp_path / "german.csv", "time;u;y\n0;1.000,452;2\n0,25;3,5;4\n")
+    with pytest.raises(DataError, match=r"german\.csv: line 2 writes '1\.000,452', with '\.' grouping thousands"):
+        load_runs(tmp_path / "german.csv", input="u", output="y")
