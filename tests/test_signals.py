@@ -278,3 +278,23 @@ def test_detect_rejects_bad_input():
     x[400] = np.nan
     with pytest.raises(ValueError, match=r"sample 400 \(t = 33\.3333 s\) is nan"):
         detect_frequencies(x, DT)
+
+
+@pytest.mark.parametrize("kind, primes", [("fo", [2, 3, 5, 7, 11, 13, 17, 19, 23, 29, 31]),
+                                          ("so", [2, 3, 5, 7, 11, 13, 17])])
+def test_detect_finds_the_real_disturbances_sines(cphs_dir, kind, primes):
+    # The recordings' disturbance: sines at prime multiples of 0.05 Hz, amplitudes as 1/prime
+    # (the data's README), 45 s at 60 Hz. The lowest two, 0.10 and 0.15 Hz, are 2.25 bins apart,
+    # which the Hann window does not always resolve: one cluster between them may stand for both.
+    from pvid_jax import load_runs
+
+    columns = "time,realtime,ref,inp,dis,q" + (",dq" if kind == "so" else "")
+    runs = load_runs(sorted(cphs_dir.glob(f"*/*_{kind}_*.csv")), input="dis", output="inp", columns=columns)
+    designed = 2 * np.pi * 0.05 * np.array(primes)
+    assert runs.n_runs == 20
+    for i in range(runs.n_runs):
+        found = detect_frequencies(runs.input[i, : runs.lengths[i]], runs.dt).frequencies
+        near = np.abs(found[:, None] / designed[None, :] - 1) < 0.03
+        between = (found > designed[0]) & (found < designed[1])
+        assert np.all(np.any(near, axis=1) | between), (runs.names[i], found)  # nothing else
+        assert np.all(np.any(near, axis=0)[2:]), (runs.names[i], found)  # every sine from 0.25 Hz up
