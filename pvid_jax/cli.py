@@ -3,7 +3,7 @@
 ``pvid reproduce --out DIR`` runs the seed's whole analysis on the embedded simulated data
 (the seed's simulated loop of Figs. 7-10 and a 43-run flight-like campaign) and writes
 Bode figures like Figs. 7-14, a Table 3-style table and an HTML report into DIR.
-``--oe`` adds the continuous-delay output-error fit (about 30 s more on two cores).
+``--oe`` adds the continuous-delay output-error fit (about 20 s more on two cores).
 
 ``pvid fit DATA --input EXPR --output EXPR ...`` fits a model to every run of a folder of
 recordings and prints a summary; ``--json FILE`` writes the numbers, ``--report DIR`` a
@@ -539,14 +539,24 @@ def compare_crossover(summary: FitSummary, conditions) -> dict | None:
 
 FIT_FIGURES = ("bode_*.png", "time_*.png", "crossover_by_condition.png")
 REPRODUCE_FIGURES = ("fig*.png", "bode_*.png", "time_*.png", "crossover_by_condition.png")
-"""The names of the figures each command writes: an earlier report's are replaced, any other
-PNG in the folder is left alone (and listed by the report under "Other figures")."""
+"""The names of the figures each command writes, for a folder whose report predates
+:data:`~pvid_jax.report.FIGURE_LIST`."""
 
 
 def _clear_figures(directory: Path, patterns):
-    for pattern in patterns:
-        for old in directory.glob(pattern):
-            old.unlink()
+    """Remove the figures an earlier report wrote into ``directory``: those its figure list
+    names (any other PNG is left alone, and listed by the report under "Other figures"), or
+    without a list (a report before it), those matching ``patterns``."""
+    from pvid_jax.report import FIGURE_LIST
+
+    listed = directory / FIGURE_LIST
+    if listed.is_file():
+        names = [n for n in listed.read_text().splitlines() if n and Path(n).name == n and n.endswith(".png")]
+        olds = [directory / n for n in names]
+    else:
+        olds = [old for pattern in patterns for old in directory.glob(pattern)]
+    for old in olds:
+        old.unlink(missing_ok=True)
 
 
 def _check_output(path, option: str, *, folder: bool):
@@ -784,7 +794,7 @@ def reproduce(out: Path, *, seed: int = 0, with_oe: bool = False, progress: Prog
     summaries = [arx[5], arx[8]]
     oe_summary = None
     if not with_oe:
-        progress("stage 4/6: output-error fit skipped (pvid reproduce --oe runs it; about 30 s on two cores)")
+        progress("stage 4/6: output-error fit skipped (pvid reproduce --oe runs it; about 20 s on two cores)")
     else:
         progress("stage 4/6: continuous-delay output-error fit (the seed's conclusion 4), every run")
         try:
@@ -905,7 +915,7 @@ def reproduce(out: Path, *, seed: int = 0, with_oe: bool = False, progress: Prog
     report.write_html_report(out, title="pvid reproduce: Hess & Mnich, identification of pilot-vehicle dynamics",
                              sections=sections, results=results,
                              intro="The seed's analysis on the embedded simulated data (pvid_jax.synthetic).")
-    results["_figures"] = sorted(p.name for p in out.glob("*.png"))
+    results["_figures"] = sorted({name for section in sections for name, _ in section.figures})
     return results
 
 
@@ -1213,14 +1223,14 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--out", required=True, help="folder for the figures, index.html and results.json")
     rep.add_argument("--seed", type=int, default=0, help="seed of the simulated data (default 0)")
     rep.add_argument("--oe", action="store_true",
-                     help="also fit the continuous-delay output-error model to every run (about 30 s more on two cores)")
+                     help="also fit the continuous-delay output-error model to every run (about 20 s more on two cores)")
     rep.add_argument("--quiet", action="store_true", help="no progress lines")
     rep.set_defaults(handler=reproduce_command)
 
     fit = commands.add_parser(
         "fit", help="fit a model to every run of a folder of recordings",
         description="Fit a model to every run and print a summary: per run the crossover frequency wc (rad/s), "
-                    "phase margin (deg), effective delay tau_e (s), the fitted delay tau (s), VAF (%%) and R²; per "
+                    "phase margin (deg), effective delay tau_e (s), the fitted delay tau (s), VAF (%) and R²; per "
                     "condition the means and, with two conditions, the Wilcoxon rank-sum test.",
         epilog="exit codes: 0 success, 1 a run did not converge (unless --allow-unconverged), 2 bad input or options")
     fit.add_argument("data", nargs="+", metavar="DATA", help="a folder, a glob or files (CSV, NPZ, MAT)")
@@ -1241,7 +1251,7 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--model", metavar="NAME",
                      help="arx:1 ... arx:8 (Table 1, least squares), or an output-error model: crossover, "
                           "crossover-nm, precision, precision-k/s, table1:N (default: crossover-nm, or precision "
-                          "with a plant; arx:8 without the output-error estimator)")
+                          "with a plant)")
     fit.add_argument("--delay", default="cubic", metavar="KIND", help="cubic (default), foh, zoh or pade:N")
     fit.add_argument("--plant-num", metavar="C,...", help="plant Yc numerator, descending powers of s")
     fit.add_argument("--plant-den", metavar="C,...", help="plant Yc denominator, descending powers of s (1,0 = 1/s)")

@@ -697,9 +697,15 @@ pre { background: #f6f6f6; padding: 0.8em; overflow-x: auto; font-size: 0.85em; 
 """
 
 
+FIGURE_LIST = ".pvid_figures"
+"""The file, in a report's folder, naming the figures the report wrote: the next report into
+the folder replaces those and leaves every other PNG alone."""
+
+
 def write_html_report(directory, *, title: str, sections: Sequence[Section], results: Mapping,
                       intro: str = "") -> Path:
-    """Write ``index.html`` and ``results.json`` into ``directory`` (PNGs already there).
+    """Write ``index.html``, ``results.json`` and :data:`FIGURE_LIST` into ``directory`` (PNGs
+    already there).
 
     Every PNG in the folder is referenced from the page: figures named in no section
     are listed under "Other figures", so nothing written is hidden. ``results.json``
@@ -711,6 +717,7 @@ def write_html_report(directory, *, title: str, sections: Sequence[Section], res
     missing = sorted(name for name in referenced if not (directory / name).is_file())
     if missing:
         raise FileNotFoundError(f"the report names figures that are not in {directory}: {', '.join(missing)}")
+    (directory / FIGURE_LIST).write_text("".join(f"{name}\n" for name in sorted(referenced)))
     extra = sorted(p.name for p in directory.glob("*.png") if p.name not in referenced)
     sections = list(sections)
     if extra:

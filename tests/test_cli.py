@@ -745,6 +745,18 @@ def test_a_report_replaces_its_own_figures_only_and_bad_output_paths_stop_before
     assert (report_dir / "my_plot.png").read_bytes() == b"a figure of the user's"  # used to be deleted
     assert not (report_dir / "time_999_old.png").exists()
     assert "my_plot.png" in (report_dir / "index.html").read_text()  # listed, not hidden
+    # once a report has named its figures, only those are replaced: a user's PNG named like a
+    # report's (bode_*.png) was deleted too
+    result = pvid_in_process("fit", *args[:-1], "1", "--report", report_dir)
+    assert result.returncode == 0, result.stderr
+    earlier = sorted(p.name for p in report_dir.glob("time_*.png"))
+    assert len(earlier) == 1
+    (report_dir / "bode_mine.png").write_bytes(b"the user's Bode plot")
+    result = pvid_in_process("fit", *args, "--report", report_dir)
+    assert result.returncode == 0, result.stderr
+    assert (report_dir / "bode_mine.png").read_bytes() == b"the user's Bode plot"
+    assert not (report_dir / earlier[0]).exists()  # the earlier report's time history, not written again
+    assert "bode_mine.png" in (report_dir / "index.html").read_text()
     for option, target, expected in (
             ("--json", report_dir, f"pvid fit: error: --json {report_dir}: is a folder"),
             ("--report", report_dir / "my_plot.png", f"pvid fit: error: --report {report_dir / 'my_plot.png'}: is a "
