@@ -21,6 +21,7 @@ import math
 import os
 import re
 import sys
+import tempfile
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -573,6 +574,11 @@ def _check_output(path, option: str, *, folder: bool):
         parent = parent.parent
     if not parent.is_dir() or not os.access(parent, os.W_OK):
         raise UsageError(f"{option} {path}: cannot be written ({parent} is not a writable folder)")
+    try:  # a folder can pass the access test and still refuse files (/proc, a read-only mount as root)
+        with tempfile.TemporaryFile(dir=parent):
+            pass
+    except OSError as err:
+        raise UsageError(f"{option} {path}: cannot be written (a file in {parent}: {err.strerror or err})") from None
 
 
 def _safe_name(text: str) -> str:
@@ -1072,7 +1078,10 @@ def fit_command(args) -> int:
         text += "\n" + _fourier_summary_line(points, misfit, document["fourier"]["source"])
     print(text)
     if args.json:
-        report.write_json_atomic(args.json, document)
+        try:
+            report.write_json_atomic(args.json, document)
+        except OSError as err:
+            raise UsageError(f"--json {args.json}: cannot be written ({err.strerror or err})") from None
         progress(f"wrote {args.json}") if long_batch else None
     if args.report:
         fit_report(Path(args.report), summary, runs, document, points=points,

@@ -764,6 +764,10 @@ def test_a_report_replaces_its_own_figures_only_and_bad_output_paths_stop_before
         result = pvid_in_process("fit", *args, option, target)
         assert result.returncode == 2 and result.stderr.startswith(expected) and result.stdout == ""
     assert cli.main(["reproduce", "--out", str(report_dir / "my_plot.png"), "--quiet"]) == 2
+    if Path("/proc").is_dir():  # as root it passes the access test, yet takes no file: that failed after the fit
+        result = pvid_in_process("fit", *args, "--json", "/proc/fit.json")
+        assert result.returncode == 2 and result.stderr.startswith("pvid fit: error: --json /proc/fit.json: cannot "
+                                                                   "be written") and result.stdout == ""
 
 
 def test_reproduce_with_a_failing_output_error_fit_writes_the_rest_and_fails(tmp_path, monkeypatch, capsys,
