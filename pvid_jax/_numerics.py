@@ -56,11 +56,13 @@ def check_dt(dt) -> None:
 
 
 def padded_size(n: int) -> int:
-    """``n`` rounded up to a power of two up to 16, then to a multiple of 16: the batch sizes
-    pvid_jax's batched programs are compiled for, so that nearby numbers of runs share them.
-    (Coarser steps cost the start fit more: it computes its padding rows; 43 -> 64 rows took
-    0.90 s against 0.70 s unpadded.)"""
-    return 1 << (n - 1).bit_length() if n <= 16 else -(-n // 16) * 16
+    """``n`` rounded up to a power of two (at least 2) up to 16, then to a multiple of 16: the
+    batch sizes pvid_jax's batched programs are compiled for, so that nearby numbers of runs
+    share them. (Coarser steps cost the start fit more: it computes its padding rows; 43 -> 64
+    rows took 0.90 s against 0.70 s unpadded.) Never one row: XLA compiles a one-row batch
+    differently (ARX coefficients 1e-14 off those of the same run in any larger batch), which
+    the output-error fit amplified along its flat valleys to 7 % in one run's crossover."""
+    return max(2, 1 << (n - 1).bit_length()) if n <= 16 else -(-n // 16) * 16
 
 
 def padded_rows(x, count: int):

@@ -87,11 +87,14 @@ def input_independence(error, u, used, *, lags: int, fitted: int = 0) -> float:
     return float(stats.chi2.sf(q, max(rank - fitted, 1)))
 
 
-def cramer_rao(jacobian, residual, *, n_linear: int = 0):
-    """s² (JᵀJ)⁻¹ and s², with s² the residual variance on M - P - n_linear dof."""
+def cramer_rao(jacobian, residual, *, n_linear: int = 0, n_residuals: int | None = None):
+    """s² (JᵀJ)⁻¹ and s², with s² the residual variance on N - P - n_linear dof, N the
+    ``n_residuals`` fitted (the rows M of J by default; rows of zero weight, padding and
+    burn-in, are not residuals)."""
     J = np.asarray(jacobian, float)
     r = np.asarray(residual, float)
     m, p = J.shape
+    m = m if n_residuals is None else int(n_residuals)
     dof = max(m - p - n_linear, 1)
     variance = float(r @ r) / dof
     information = J.T @ J
@@ -126,7 +129,8 @@ def default_lags(n_samples: int) -> int:
     return int(max(10, round(2.0 * np.sqrt(n_samples))))
 
 
-def morelli(jacobian, residual, *, segments=None, lags: int | None = None, n_linear: int = 0):
+def morelli(jacobian, residual, *, segments=None, lags: int | None = None, n_linear: int = 0,
+            n_residuals: int | None = None):
     """Morelli's covariance for coloured residuals (see module doc).
 
     Args:
@@ -135,6 +139,7 @@ def morelli(jacobian, residual, *, segments=None, lags: int | None = None, n_lin
             signals stacked); autocorrelations are taken within each and summed. None: one.
         lags: Bartlett window length; None: :func:`default_lags` of the segment length.
         n_linear: linear parameters projected out (for the dof of the variance).
+        n_residuals: residuals fitted, for that dof (as in :func:`cramer_rao`); None: M.
     """
     J = np.asarray(jacobian, float)
     r = np.asarray(residual, float)
@@ -144,7 +149,8 @@ def morelli(jacobian, residual, *, segments=None, lags: int | None = None, n_lin
     inverse = np.linalg.pinv(information, hermitian=True)
     middle = np.zeros((p, p))
     start = 0
-    dof_scale = m / max(m - p - n_linear, 1)
+    fitted = m if n_residuals is None else int(n_residuals)
+    dof_scale = fitted / max(fitted - p - n_linear, 1)
     for length in segments:
         rs = r[start:start + length]
         Js = J[start:start + length]

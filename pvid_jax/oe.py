@@ -1148,11 +1148,12 @@ def _plant_phase(plant, omega):
 
 
 def _band_weights(runs: Runs, grid):
-    """Per run, the input's share of power in log bins around each grid frequency, sqrt, floored."""
-    weights = np.zeros((runs.n_runs, grid.size))
-    ratio = np.sqrt(grid[1] / grid[0])
-    edges_low, edges_high = grid / ratio, grid * ratio
+    """Per run, the input's share of power in log bins around each frequency of its row of grid
+    ``[runs, F]``, sqrt, floored."""
+    weights = np.zeros(grid.shape)
     for i in range(runs.n_runs):
+        ratio = np.sqrt(grid[i, 1] / grid[i, 0])
+        edges_low, edges_high = grid[i] / ratio, grid[i] * ratio
         length = int(runs.lengths[i])
         x = runs.input[i, :length] - np.mean(runs.input[i, :length])
         power = np.abs(np.fft.rfft(x)) ** 2
@@ -1209,9 +1210,10 @@ def _freq_residual(z_free, args, model, tau_index):
 
 @functools.partial(jax.jit, static_argnames=("model", "tau_index", "max_steps"), compiler_options=_RUN_ONCE)
 def _freq_fit_batch(z0, grid, log_target, weights, *, model, tau_index, max_steps):
-    """Frequency-domain fit of the model (delay fixed) to a target response, per run and start."""
+    """Frequency-domain fit of the model (delay fixed) to a target response, per run and start
+    (grid ``[runs, F]``: each run's own)."""
 
-    def one(z_start, target, weight):
+    def one(z_start, grid, target, weight):
         free = z_start if tau_index is None else jnp.concatenate([z_start[:tau_index], z_start[tau_index + 1:]])
         args = (z_start, grid, target, weight, free)
         fn = lambda zf: _freq_residual(zf, args, model, tau_index)
@@ -1224,8 +1226,8 @@ def _freq_fit_batch(z0, grid, log_target, weights, *, model, tau_index, max_step
         return jnp.concatenate([chosen[:tau_index], z_start[tau_index:tau_index + 1], chosen[tau_index:]])
 
     runs, starts = z0.shape[:2]
-    lanes = (jnp.reshape(z0, (runs * starts, -1)), jnp.repeat(log_target, starts, axis=0),
-             jnp.repeat(weights, starts, axis=0))
+    lanes = (jnp.reshape(z0, (runs * starts, -1)), jnp.repeat(grid, starts, axis=0),
+             jnp.repeat(log_target, starts, axis=0), jnp.repeat(weights, starts, axis=0))
     out = _chunked_map(lambda lane: one(*lane), lanes, START_FIT_CHUNK)
     return jnp.reshape(out, (runs, starts, -1))
 
@@ -1237,7 +1239,10 @@ def _initial_estimates(runs: Runs, cfg: _Config, *, init, starts, delay_range, i
     from pvid_jax.arx import fit_arx
 
     model = cfg.model
-    grid = np.geomspace(max(2 * 2 * np.pi / (runs.n_samples * runs.dt), 0.05), 0.7 * np.pi / runs.dt, 48)
+    # each run's grid from its own length (from its second whole cycle): not the batch's padding
+    grids = {int(n): np.geomspace(max(2 * 2 * np.pi / (n * runs.dt), 0.05), 0.7 * np.pi / runs.dt, 48)
+             for n in np.unique(runs.lengths)}
+    grid = np.stack([grids[int(n)] for n in runs.lengths])  # [runs, F]
     if model.delay:
         delays = np.geomspace(delay_range[0], delay_range[1], starts) if starts > 1 else np.array([np.sqrt(delay_range[0] * delay_range[1])])
     else:
@@ -1246,10 +1251,13 @@ def _initial_estimates(runs: Runs, cfg: _Config, *, init, starts, delay_range, i
     starts_z = np.zeros((runs.n_runs, len(delays), cfg.n_params))
     if init == "arx":
         arx = fit_arx(runs, entry=init_entry)
-        response = arx.frequency_response(grid, plane="z")  # [runs, F]
-        loop = response * _plant_response(plant, grid)[None]
-        guess = crossover(grid, loop)
-        wc0 = np.where(np.isfinite(guess["wc"]), guess["wc"], 1.0)
+        response = np.zeros(grid.shape, complex)
+        wc0 = np.ones(runs.n_runs)
+        for n, omega in grids.items():
+            same = runs.lengths == n
+            response[same] = arx.frequency_response(omega, plane="z")[same]
+            guess = crossover(omega, response[same] * _plant_response(plant, omega)[None])
+            wc0[same] = np.where(np.isfinite(guess["wc"]), guess["wc"], 1.0)
         weights = _band_weights(runs, grid)
     elif isinstance(init, dict):
         arx, response, wc0, weights = None, None, None, None
@@ -1284,10 +1292,10 @@ def _initial_estimates(runs: Runs, cfg: _Config, *, init, starts, delay_range, i
     if init == "arx":
         target_phase = np.unwrap(np.angle(response), axis=-1)
         with float64():
-            default_phase = on_padded_rows(lambda z: _start_phase(z, jnp.asarray(grid), model=model),
-                                           starts_z[:, 0, : model.n_params])
+            default_phase = on_padded_rows(lambda z, omega: _start_phase(z, omega, model=model),
+                                           starts_z[:, 0, : model.n_params], grid)
         # put the ARX phase on the branch of the start model at the lowest frequencies
-        turns = np.round((default_phase[:, :3].mean(1) + delays[0] * grid[:3].mean() - target_phase[:, :3].mean(1))
+        turns = np.round((default_phase[:, :3].mean(1) + delays[0] * grid[:, :3].mean(1) - target_phase[:, :3].mean(1))
                          / (2 * np.pi))
         target_phase = target_phase + 2 * np.pi * turns[:, None]
         log_target = np.stack([np.log(np.abs(response)), target_phase], axis=1)  # [runs, 2, F]
@@ -1295,9 +1303,9 @@ def _initial_estimates(runs: Runs, cfg: _Config, *, init, starts, delay_range, i
         tau_index = model.param_names.index("tau") if model.delay else None
         with float64():
             fitted = on_padded_rows(
-                lambda z, target, weight: _freq_fit_batch(z, jnp.asarray(grid), target, weight, model=model,
-                                                          tau_index=tau_index, max_steps=60),
-                starts_z[:, :, : model.n_params], np.where(np.isfinite(log_target), log_target, 0.0), weights)
+                lambda z, omega, target, weight: _freq_fit_batch(z, omega, target, weight, model=model,
+                                                                 tau_index=tau_index, max_steps=60),
+                starts_z[:, :, : model.n_params], grid, np.where(np.isfinite(log_target), log_target, 0.0), weights)
         use = good[:, None, None] & np.all(np.isfinite(fitted), axis=-1, keepdims=True)
         starts_z[:, :, : model.n_params] = np.where(use, fitted, starts_z[:, :, : model.n_params])
         starts_z[:, :, cfg.n_model:] = _arx_noise_start(arx, cfg.noise)[:, None, :]
@@ -1366,8 +1374,9 @@ def _responses_with_jacobian(values, omega, *, model):
 
 @functools.partial(jax.jit, static_argnames=("model",), compiler_options=_RUN_ONCE)
 def _start_phase(z, omega, *, model):
-    """Continuous phase (rad) ``[runs, F]`` of the model at unconstrained parameter rows z."""
-    return jax.vmap(lambda zi: model.phase(model.to_physical(zi), omega))(z)
+    """Continuous phase (rad) ``[runs, F]`` of the model at unconstrained parameter rows z, each
+    at its row of omega ``[runs, F]``."""
+    return jax.vmap(lambda zi, wi: model.phase(model.to_physical(zi), wi))(z, omega)
 
 
 @functools.partial(jax.jit, static_argnames=("model", "plant"), compiler_options=_RUN_ONCE)
@@ -2024,8 +2033,10 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
         J = jac_z[i]
         if not np.all(np.isfinite(J)) or not np.all(np.isfinite(residual[i])):
             continue
-        cr_z, variance_scaled = _uncertainty.cramer_rao(J, residual[i], n_linear=n_linear)
-        mo_z = _uncertainty.morelli(J, residual[i], segments=[n_samples] * channels, n_linear=n_linear)
+        fitted = int(round(channels * n_used[i]))  # not the padding and burn-in rows
+        cr_z, variance_scaled = _uncertainty.cramer_rao(J, residual[i], n_linear=n_linear, n_residuals=fitted)
+        mo_z = _uncertainty.morelli(J, residual[i], segments=[n_samples] * channels, n_linear=n_linear,
+                                    n_residuals=fitted)
         T = transform[i]
         cov_cr[i] = T @ cr_z[:P, :P] @ T.T
         cov[i] = T @ mo_z[:P, :P] @ T.T

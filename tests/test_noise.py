@@ -179,6 +179,13 @@ def test_cramer_rao_of_a_linear_regression():
     # extra linear parameters projected out reduce the dof
     _, variance_lin = _uncertainty.cramer_rao(-X, r, n_linear=2)
     assert variance_lin == pytest.approx(r @ r / (m - 5), rel=1e-14)
+    # rows of zero weight (a run's padding in a batch) are not residuals: the same bounds
+    padded_X, padded_r = np.concatenate([X, np.zeros((40, 3))]), np.concatenate([r, np.zeros(40)])
+    cov_padded, variance_padded = _uncertainty.cramer_rao(-padded_X, padded_r, n_residuals=m)
+    assert variance_padded == pytest.approx(s2, rel=1e-14)
+    np.testing.assert_allclose(cov_padded, cov, rtol=1e-12)
+    np.testing.assert_allclose(_uncertainty.morelli(-padded_X, padded_r, segments=[m + 40], lags=10, n_residuals=m),
+                               _uncertainty.morelli(-X, r, lags=10), rtol=1e-10)
 
 
 def test_cramer_rao_equals_linregress_stderr():

@@ -12,6 +12,7 @@ from analytic import crossover_runs
 from pvid_jax import oe, synthetic
 from pvid_jax.models import get_model
 from pvid_jax.oe import _physical_batch, _solve_batch, fit_oe
+from pvid_jax.runs import Runs
 
 
 def test_geodesic_step_is_exact_for_a_quadratic_residual():
@@ -102,7 +103,8 @@ def test_cramer_rao_bound_is_the_joint_information_with_x0_and_bias(noise_model)
     # The reported Cramér-Rao covariance of the model parameters must be the (z, z) block of
     # s² (FᵀF)⁻¹ for the joint residual t(z) - Phi(z)·beta in (z, beta): x0 and the bias are
     # estimated beside z, and their uncertainty widens z's. F by central differences in z at
-    # the fitted beta, and -Phi for beta; s² on M - P - n_linear degrees of freedom.
+    # the fitted beta, and -Phi for beta; s² on N - P - n_linear degrees of freedom, N the
+    # residuals fitted (weight > 0).
     import jax
     import jax.numpy as jnp
 
@@ -129,7 +131,8 @@ def test_cramer_rao_bound_is_the_joint_information_with_x0_and_bias(noise_model)
         transform = np.asarray(_physical_batch(z[None], model=model, noise=cfg.noise)[1][0])
     residual = t - Phi @ beta
     F = np.concatenate([D, -Phi], axis=1)
-    s2 = residual @ residual / (residual.size - z.size - Phi.shape[1])
+    fitted = int(np.count_nonzero(np.asarray(data["weight"])))  # burn-in and look-ahead rows are not residuals
+    s2 = residual @ residual / (fitted - z.size - Phi.shape[1])
     block = (s2 * np.linalg.inv(F.T @ F))[: model.n_params, : model.n_params]
     reference = transform @ block @ transform.T
     np.testing.assert_allclose(fit.covariance_cramer_rao[0], reference, rtol=1e-4,
@@ -412,3 +415,26 @@ def test_a_new_process_finds_every_program_in_jax_persistent_cache(tmp_path):
     assert run().stdout == first
     assert sorted(p.name for p in tmp_path.iterdir()) == entries
     np.testing.assert_allclose(json.loads(first)["wc"], 2.0, rtol=1e-3)
+
+
+def test_a_run_alone_equals_it_in_a_batch_of_other_lengths_and_in_a_campaign():
+    # Before: one run alone ran one-row programs, whose ARX start was 1e-14 off the batch's,
+    # which the precision model's flat valleys carried to 7 % in run 6's crossover; and a
+    # short run padded in a batch took its start grid from the padding (its lowest frequency
+    # from 1026 samples, not 720) and its residual variance on the padded rows' dof (x 1.4).
+    runs = synthetic.campaign().select([5, 6, 7])
+    batch = fit_oe(runs, model="precision-k/s")
+    alone = fit_oe(runs.select([1]), model="precision-k/s")
+    np.testing.assert_allclose(alone.crossover()["wc"][0], batch.crossover()["wc"][1], rtol=1e-9)
+    np.testing.assert_allclose(alone.tau[0], batch.tau[1], rtol=1e-9)
+    mask = np.ones(runs.input.shape, bool)
+    mask[1, 720:] = False
+    mixed = Runs(input=runs.input, output=runs.output, dt=runs.dt, names=runs.names, conditions=runs.conditions,
+                 mask=mask)
+    batch = fit_oe(mixed, model="crossover", noise_model=None, starts=2)
+    alone = fit_oe(mixed.select([1]), model="crossover", noise_model=None, starts=2)  # 720 samples, unpadded
+    for got, expected in ((alone.params["wc"], batch.params["wc"]), (alone.tau, batch.tau),
+                          (alone.residual_variance, batch.residual_variance),
+                          (alone.stderr_cramer_rao["tau"], batch.stderr_cramer_rao["tau"]),
+                          (alone.stderr["tau"], batch.stderr["tau"])):
+        np.testing.assert_allclose(got[0], expected[1], rtol=1e-9)
