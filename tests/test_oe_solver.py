@@ -417,22 +417,26 @@ def test_a_new_process_finds_every_program_in_jax_persistent_cache(tmp_path):
     np.testing.assert_allclose(json.loads(first)["wc"], 2.0, rtol=1e-3)
 
 
-def test_a_run_alone_equals_it_in_a_batch_of_other_lengths_and_in_a_campaign():
+def test_a_campaign_run_alone_equals_it_in_a_batch():
     # Before: one run alone ran one-row programs, whose ARX start was 1e-14 off the batch's,
-    # which the precision model's flat valleys carried to 7 % in run 6's crossover; and a
-    # short run padded in a batch took its start grid from the padding (its lowest frequency
-    # from 1026 samples, not 720) and its residual variance on the padded rows' dof (x 1.4).
-    runs = synthetic.campaign().select([5, 6, 7])
+    # which the precision model's flat valleys carried to 7 % in campaign run 6's crossover.
+    runs = synthetic.campaign().select([5, 6])  # two rows: the program one run now takes too
     batch = fit_oe(runs, model="precision-k/s")
     alone = fit_oe(runs.select([1]), model="precision-k/s")
     np.testing.assert_allclose(alone.crossover()["wc"][0], batch.crossover()["wc"][1], rtol=1e-9)
     np.testing.assert_allclose(alone.tau[0], batch.tau[1], rtol=1e-9)
+
+
+def test_a_short_run_alone_equals_it_padded_in_a_batch():
+    # Before: a short run padded in a batch took its start grid from the padding (its lowest
+    # frequency from the batch's length) and its residual variance on the padded rows' dof.
+    runs = crossover_runs(2.0, 0.2083, seeds=[1, 2, 3])  # the shapes of the plain batch test above
     mask = np.ones(runs.input.shape, bool)
-    mask[1, 720:] = False
+    mask[1, 450:] = False
     mixed = Runs(input=runs.input, output=runs.output, dt=runs.dt, names=runs.names, conditions=runs.conditions,
                  mask=mask)
-    batch = fit_oe(mixed, model="crossover", noise_model=None, starts=2)
-    alone = fit_oe(mixed.select([1]), model="crossover", noise_model=None, starts=2)  # 720 samples, unpadded
+    batch = fit_oe(mixed, model="crossover", starts=2, noise_model=None)
+    alone = fit_oe(mixed.select([1]), model="crossover", starts=2, noise_model=None)  # 450 samples, unpadded
     for got, expected in ((alone.params["wc"], batch.params["wc"]), (alone.tau, batch.tau),
                           (alone.residual_variance, batch.residual_variance),
                           (alone.stderr_cramer_rao["tau"], batch.stderr_cramer_rao["tau"]),
