@@ -353,16 +353,17 @@ def fit_arx(runs: Runs, *, entry: int = 8, bias: bool = True, window: tuple[int,
         a = theta[..., :n_free_a]
     b = theta[..., n_free_a:n_free_a + structure.n_b]
     bias_values = theta[..., -1] if bias else np.where(np.isnan(theta[..., 0]), np.nan, 0.0)
-    variance = squares / n_rows
-    with np.errstate(invalid="ignore", divide="ignore"):
+    with np.errstate(invalid="ignore", divide="ignore"):  # a window past a run's end has no rows: NaN
+        variance = squares / n_rows
         stderr = np.sqrt(unit_variance * (squares / np.maximum(n_rows - n_params, 1))[..., None])
-    log_likelihood = profiled_log_likelihood(variance, n_rows)
-    aic, bic = information_criteria(log_likelihood, n_params, n_rows)
+        log_likelihood = profiled_log_likelihood(variance, n_rows)
+        aic, bic = information_criteria(log_likelihood, n_params, n_rows)
+        fpe = variance * (1.0 + n_params / n_rows) / (1.0 - n_params / n_rows)
     return ArxFit(
         a=a, b=b, bias=bias_values, r2=r2, condition_number=condition, n_rows=n_rows,
         stderr=stderr, rank=rank, residual_variance=variance, log_likelihood=log_likelihood, n_estimated=n_params,
         aic=aic, bic=bic,
-        fpe=variance * (1.0 + n_params / n_rows) / (1.0 - n_params / n_rows), first_row=first,
+        fpe=fpe, first_row=first,
         entry=entry, dt=runs.dt, names=runs.names, conditions=runs.conditions,
         window_start=starts, window_length=None if window is None else length,
     )

@@ -1,6 +1,7 @@
 """ARX least squares against simulated difference equations, numpy oracles and the seed's Table 3."""
 
 import json
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -154,6 +155,10 @@ def test_window_fits_equal_fits_of_the_slices():
     runs = batch(lengths=(600, 450))
     fit = fit_arx(runs, entry=5, window=(200, 100))
     np.testing.assert_array_equal(fit.window_start, [0, 100, 200, 300, 400])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)  # windows starting past a run's end have no rows
+        short = fit_arx(batch(lengths=(600, 250)), entry=5, window=(200, 100))
+    assert short.n_rows[1, 3] == 0 and np.all(np.isnan(short.bic[1, 1:])) and np.all(np.isnan(short.fpe[1, 1:]))
     assert fit.a.shape == (2, 5, 2) and fit.r2.shape == (2, 5)
     for run in range(2):
         for k, start in enumerate(fit.window_start):
