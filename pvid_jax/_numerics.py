@@ -34,6 +34,12 @@ def float64() -> Iterator[None]:
         yield
 
 
+def finite_real(value) -> bool:
+    """Whether value is a finite real scalar (a Python or NumPy number, not a bool or a string):
+    the test of the tolerances and times given as numbers."""
+    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
+
+
 def whole_number(value, least: int | None = None) -> bool:
     """Whether value is a whole number (a Python or NumPy scalar or a 0-d array, not a bool),
     at least ``least`` when given: the one test of every count and sample-number argument."""

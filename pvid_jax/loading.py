@@ -812,7 +812,7 @@ def _decode(raw: bytes) -> str:
     if raw.startswith((b"\xff\xfe", b"\xfe\xff")):
         return raw.decode("utf-16")
     raw = raw.removeprefix(b"\xef\xbb\xbf")  # a UTF-8 mark before cp1252 text (an editor's) is no text
-    for encoding in ("utf-8-sig", "cp1252"):  # cp1252: Windows' (its 0x85 is '…', not a line end)
+    for encoding in ("utf-8", "cp1252"):  # cp1252: Windows' (its 0x85 is '…', not a line end)
         try:
             return raw.decode(encoding)
         except UnicodeDecodeError:

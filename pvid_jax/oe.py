@@ -24,7 +24,7 @@ import optimistix as optx
 
 from pvid_jax import _noise, _uncertainty
 from pvid_jax._linalg import cholesky_factor, cholesky_solve, factored_solve
-from pvid_jax._numerics import float64, on_padded_rows, padded_rows, padded_size, whole_number
+from pvid_jax._numerics import finite_real, float64, on_padded_rows, padded_rows, padded_size, whole_number
 from pvid_jax.analysis import first_crossing
 from pvid_jax.delay import DelayedDiscrete, discretize, forced_response, free_response, pade_coefficients, simulate
 from pvid_jax.models import Model, _forward, get_model
@@ -1733,7 +1733,7 @@ def _prepare_data(runs: Runs, cfg: _Config, burn_in_samples: int):
         bad = int(np.flatnonzero(~np.all(scale > 0, axis=1))[0])
         raise DataError(f"run {runs.names[bad]!r}: the output is constant over the fitted samples")
     drive, role = (forcing, "forcing") if cfg.closed_loop else (runs.input, "input")
-    held = np.ptp(np.where(runs.mask, drive, drive[:, :1]), axis=1) == 0
+    held = np.ptp(drive, axis=1) == 0  # Runs pads a run with its last real value
     if np.any(held):
         raise DataError(f"run {runs.names[int(np.flatnonzero(held)[0])]!r}: the {role} is constant over the run: it "
                         "excites nothing, so the model cannot be identified from it")
@@ -1896,9 +1896,8 @@ def fit_oe(
         raise ValueError("forcing_enters='plant-input' needs closed_loop=True and a plant")
     if solver not in _SOLVERS:
         raise ValueError(f"Unknown solver: {solver!r}. It needs to be one of {list(_SOLVERS)}")
-    number = lambda v: isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v)
     for name, value in (("cost_tol", cost_tol), ("rtol", rtol), ("atol", atol)):
-        if not (number(value) and value > 0):
+        if not (finite_real(value) and value > 0):
             raise ValueError(f"{name} must be a number > 0; got {value!r}")
     counts = {"starts": starts, "max_steps": max_steps, "loop_pade_order": loop_pade_order,
               "runs_per_call": runs_per_call, "threads": threads}
@@ -1909,7 +1908,7 @@ def fit_oe(
     if not (np.shape(delay_range) == (2,) and np.all(np.isfinite(np.asarray(delay_range, float)))
             and 0 < delay_range[0] <= delay_range[1]):
         raise ValueError(f"delay_range must be (low, high) s, finite, with 0 < low <= high; got {delay_range!r}")
-    if burn_in is not None and not (number(burn_in) and burn_in >= 0):
+    if burn_in is not None and not (finite_real(burn_in) and burn_in >= 0):
         raise ValueError(f"burn_in must be a finite number of seconds >= 0 (or None); got {burn_in!r}")
     plant_key = None if plant is None else _plant_key(plant)
     cfg = _Config(model=cfg_model, hold=hold, pade_order=pade_order, noise=noise, closed_loop=bool(closed_loop),

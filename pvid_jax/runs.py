@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
-import numbers
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from pvid_jax._numerics import finite_real
 
 
 class DataError(ValueError):
@@ -77,8 +78,7 @@ class Runs:
             forcing = _samples(self.forcing, "forcing")
             if forcing.shape != u.shape:
                 raise DataError(f"forcing has shape {forcing.shape}, expected {u.shape}")
-        if not (isinstance(self.dt, numbers.Real) and not isinstance(self.dt, bool) and np.isfinite(self.dt)
-                and self.dt > 0):
+        if not (finite_real(self.dt) and self.dt > 0):
             raise DataError(f"dt must be a positive number of seconds, got {self.dt!r}")
         names = _labels(self.names, "names")
         conditions = _labels(self.conditions, "conditions")

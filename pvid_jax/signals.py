@@ -430,7 +430,7 @@ def detect_frequencies(
 
     spans = _merged_clusters(power, omega, cluster_level, merge_within)
     cluster_power = np.array([power[lo : hi + 1].sum() for lo, hi in spans])
-    frequencies = np.array([np.sum(omega[lo : hi + 1] * power[lo : hi + 1]) for lo, hi in spans]) / cluster_power
+    frequencies = np.array([_centre(power, omega, lo, hi) for lo, hi in spans])
     peaks = np.array([power[lo : hi + 1].max() for lo, hi in spans])
     cumulative = np.concatenate([[0.0], np.cumsum(cluster_power)])  # spans ascend in frequency
 
@@ -479,14 +479,19 @@ def _merged_clusters(power, omega, cluster_level, merge_within):
         hi = _cluster_edge(power, taken, peak, +1, cluster_level)
         taken[lo : hi + 1] = True
         spans.append((lo, hi))
-    centre = lambda lo, hi: np.sum(omega[lo : hi + 1] * power[lo : hi + 1]) / power[lo : hi + 1].sum()
     merged = []
     for lo, hi in sorted(spans):
-        if merged and lo == merged[-1][1] + 1 and abs(centre(lo, hi) / centre(*merged[-1]) - 1) <= merge_within:
+        if (merged and lo == merged[-1][1] + 1
+                and abs(_centre(power, omega, lo, hi) / _centre(power, omega, *merged[-1]) - 1) <= merge_within):
             merged[-1] = (merged[-1][0], hi)
         else:
             merged.append((lo, hi))
     return merged
+
+
+def _centre(power, omega, lo, hi):
+    """The power-weighted frequency of bins lo..hi."""
+    return np.sum(omega[lo : hi + 1] * power[lo : hi + 1]) / power[lo : hi + 1].sum()
 
 
 def _cluster_edge(power, taken, peak, step, cluster_level, valley_ratio=0.5):
