@@ -69,6 +69,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pvid_jax._numerics import finite_real
 from pvid_jax.runs import DataError, Runs, stack_runs
 
 __all__ = [
@@ -90,6 +91,7 @@ TABLE_SUFFIXES = (".csv", ".tsv")
 EXPLICIT_TABLE_SUFFIXES = TABLE_SUFFIXES + (".txt", ".dat")
 DATA_SUFFIXES = TABLE_SUFFIXES + (".npz", ".mat")
 SPREADSHEET_SUFFIXES = (".xlsx", ".xls", ".xlsm", ".ods", ".numbers")
+COMPRESSED_SUFFIXES = (".gz", ".bz2", ".xz", ".zip", ".7z")
 MANIFEST_NAME = "runs.csv"
 
 _DELIMITER_NAMES = {
@@ -134,8 +136,10 @@ def load_runs(
     Args:
         path: a folder (every ``.csv``, ``.tsv``, ``.npz`` and ``.mat`` file in it,
             sorted by name, not recursive; its ``runs.csv`` is its manifest, never a
-            run), a glob pattern (matches sorted; only those file types), one file,
-            or a list of files (kept in the given order).
+            run; its ``.txt``, ``.dat``, compressed and spreadsheet files are reported
+            as bad files, not read and not dropped, except ``readme*`` and ``license*``),
+            a glob pattern (matches sorted; those file types and ``.txt``, ``.dat``),
+            one file, or a list of files (kept in the given order).
         input: the identifier's input: a column name or a difference ``"a - b"`` of
             two columns, e.g. ``"ref - q"`` for the error e.
         output: the identifier's output, a column or ``"a - b"``.
@@ -206,12 +210,9 @@ def load_runs_report(
     column_names = _check_columns(columns)
     sep = _check_delimiter(delimiter)
     if dt is not None:
-        try:
-            dt = float(dt)
-        except (TypeError, ValueError):
-            raise DataError(f"dt must be a positive number of seconds, got {dt!r}") from None
-        if not (np.isfinite(dt) and dt > 0):
+        if not (finite_real(dt) and dt > 0):  # as Runs checks it: a string is refused, not parsed
             raise DataError(f"dt must be a positive number of seconds, got {dt!r}")
+        dt = float(dt)
 
     selection = _select_files(path)
     if manifest is not None and not isinstance(manifest, (str, os.PathLike)):
@@ -349,6 +350,7 @@ def _select_folder(folder: Path) -> _Selection:
                 if q.is_file() and q.suffix.lower() in SPREADSHEET_SUFFIXES]
     problems += [(q.name, f"a broken link (to {os.readlink(q)}, which does not exist); fix or remove it")
                  for q in entries if q.is_symlink() and not q.exists() and q.suffix.lower() in DATA_SUFFIXES]
+    problems += [(q.name, _unread_reason(q, folder)) for q in entries if q.is_file() and _unread_reason(q, folder)]
     manifest = next((q for q in entries if q.is_file() and _is_manifest_name(q)), None)
     if not files and not problems:
         subfolders = [q.name for q in entries if q.is_dir()
@@ -363,15 +365,17 @@ def _select_folder(folder: Path) -> _Selection:
 
 def _select_glob(pattern: str) -> _Selection:
     matched = sorted(Path(m) for m in globlib.glob(os.path.expanduser(pattern), recursive=True))
-    files = [m for m in matched if m.is_file() and m.suffix.lower() in DATA_SUFFIXES and not _is_manifest_name(m)]
-    spreadsheets = [m for m in matched if m.is_file() and m.suffix.lower() in SPREADSHEET_SUFFIXES]
+    readable = EXPLICIT_TABLE_SUFFIXES + (".npz", ".mat")  # a pattern names its files, as a list does
+    files = [m for m in matched if m.is_file() and m.suffix.lower() in readable and not _is_manifest_name(m)]
+    refused = [(m, _spreadsheet_reason(m)) for m in matched if m.is_file() and m.suffix.lower() in SPREADSHEET_SUFFIXES]
+    refused += [(m, _compressed_reason(m)) for m in matched if m.is_file() and m.suffix.lower() in COMPRESSED_SUFFIXES]
     manifests = [m for m in matched if m.is_file() and _is_manifest_name(m)]
-    if not files and not spreadsheets:
-        raise DataError(f"{pattern}: no .csv, .tsv, .npz or .mat files match this pattern")
-    root = _common_root(files + spreadsheets)
+    if not files and not refused:
+        raise DataError(f"{pattern}: no .csv, .tsv, .txt, .dat, .npz or .mat files match this pattern")
+    root = _common_root(files + [m for m, _ in refused])
     _one_manifest(manifests, pattern)
     selection = _Selection(files, root, manifests[0] if manifests else None, [], is_folder=False)
-    selection.problems = [(selection.display(m), _spreadsheet_reason(m)) for m in spreadsheets]
+    selection.problems = [(selection.display(m), reason) for m, reason in refused]
     return selection
 
 
@@ -419,6 +423,22 @@ def _one_manifest(manifests: list, given: str):
 
 def _spreadsheet_reason(p: Path) -> str:
     return f"spreadsheet files ({p.suffix}) are not read; export the sheet as CSV"
+
+
+def _compressed_reason(p: Path) -> str:
+    return f"compressed files ({p.suffix}) are not read; decompress it"
+
+
+def _unread_reason(p: Path, folder: Path) -> str | None:
+    """Why a file in a folder that may hold a run is not read (a folder reads only
+    DATA_SUFFIXES): so that it is reported, never dropped. None for a file that is no run's."""
+    suffix = p.suffix.lower()
+    if suffix in COMPRESSED_SUFFIXES:
+        return _compressed_reason(p)
+    if suffix in (".txt", ".dat") and not p.stem.lower().startswith(("readme", "license")):
+        return (f"a folder's {suffix} files are not read (only .csv, .tsv, .npz and .mat); to read them give a "
+                f"glob ('{folder.as_posix()}/*{suffix}') or the files, or rename them .csv")
+    return None
 
 
 def _common_root(paths: list) -> Path:

@@ -1,5 +1,6 @@
 """load_runs: every file variant against the values written, every bad input against its message."""
 
+import gzip
 import warnings
 
 import numpy as np
@@ -287,11 +288,11 @@ def test_one_manifest_for_several_folders(tmp_path):
     manifest = write(tmp_path / "runs.csv", "file,condition\npilot_a/run1.csv,3g\npilot_b/run1.csv,level\n")
     runs = load_one(tmp_path / "pilot_b", manifest=manifest)
     assert runs.names == ("run1.csv",) and runs.conditions == ("level",)
-    write(tmp_path / "pilot_b" / "notes.txt", "listed by mistake")
-    write(manifest, "file,condition\npilot_b/run1.csv,level\npilot_b/notes.txt,level\n")
+    write(tmp_path / "pilot_b" / "notes.md", "listed by mistake")
+    write(manifest, "file,condition\npilot_b/run1.csv,level\npilot_b/notes.md,level\n")
     with pytest.raises(DataError) as excinfo:
         load_one(tmp_path / "pilot_b", manifest=manifest)
-    assert message(excinfo).startswith("pilot_b/notes.txt:") and "not loaded" in message(excinfo)
+    assert message(excinfo).startswith("pilot_b/notes.md:") and "not loaded" in message(excinfo)
 
 
 def test_run_missing_from_manifest(tmp_path):
@@ -607,6 +608,29 @@ def test_spreadsheet_file_in_folder_is_reported(tmp_path):
     with pytest.raises(DataError) as excinfo:
         load_one(tmp_path)
     assert message(excinfo).startswith("b.xlsx:") and "export" in message(excinfo)
+
+
+def test_a_folders_text_and_compressed_files_are_reported_not_dropped(tmp_path):
+    # a folder reads .csv, .tsv, .npz and .mat; its .txt, .dat and .gz files used to be left out
+    # without a word (three of five runs loaded)
+    signals = make_signals()
+    for name in ("a.csv", "b.txt", "c.dat", "README.txt"):
+        write(tmp_path / name, csv_text(signals) if name != "README.txt" else "notes, not data")
+    (tmp_path / "d.csv.gz").write_bytes(gzip.compress(csv_text(signals).encode()))
+    with pytest.raises(DataError) as excinfo:
+        load_one(tmp_path)
+    assert message(excinfo).startswith("b.txt: a folder's .txt files are not read")
+    assert "and 2 more bad file(s): c.dat, d.csv.gz" in message(excinfo)
+    runs, skipped = load_runs_report(tmp_path, input="r - y", output="u", skip_bad=True)
+    assert runs.names == ("a.csv",)
+    assert [(s.file, s.reason.split(";")[0]) for s in skipped] == [
+        ("b.txt", "a folder's .txt files are not read (only .csv, .tsv, .npz and .mat)"),
+        ("c.dat", "a folder's .dat files are not read (only .csv, .tsv, .npz and .mat)"),
+        ("d.csv.gz", "compressed files (.gz) are not read")]
+    runs = load_one(str(tmp_path / "[abc].*"))  # a glob names its files: .txt and .dat are read
+    assert runs.names == ("a.csv", "b.txt", "c.dat")
+    for i in range(3):
+        np.testing.assert_array_equal(runs.output[i], signals["u"])
 
 
 # ---------------------------------------------------------------------------
@@ -979,7 +1003,8 @@ def test_argument_types_are_named_not_left_to_python(tmp_path):
     cases = [(dict(manifest=123), "manifest must be a path .* got 123"),
              (dict(delimiter=[","]), r"delimiter must be one of .* got \[','\]"),
              (dict(path=str(tmp_path / "one.csv").encode()), "path must be a str, a pathlib.Path or a list of them, "
-                                                               "not bytes")]
+                                                               "not bytes"),
+             (dict(dt="0.1"), "dt must be a positive number of seconds, got '0.1'")]  # Runs refuses it too
     for change, message in cases:
         with pytest.raises(DataError, match=message):
             load_one(**{"path": tmp_path / "one.csv", **change})
