@@ -267,8 +267,20 @@ def linear_correlation_coherence(reference, output, *, dt: float, nperseg: int =
     return 2 * np.pi * frequency_hz, coherence
 
 
+EXACT_RANK_SUM_MAX = 8
+"""Largest group for which :func:`compare_conditions` computes the exact p (no ties): scipy's
+own rule (mannwhitneyu, method="auto")."""
+
+
 def compare_conditions(values, conditions: Sequence[str], *, pair: tuple[str, str] | None = None) -> dict:
-    """Wilcoxon rank-sum test between two conditions (scipy.stats.ranksums, two-sided).
+    """Wilcoxon rank-sum (Mann-Whitney) test between two conditions, two-sided.
+
+    The p-value is exact (scipy.stats.mannwhitneyu, ``method="exact"``) when a condition has at
+    most :data:`EXACT_RANK_SUM_MAX` values and no value is tied, else the normal approximation
+    with the tie correction and no continuity correction (for untied values,
+    scipy.stats.ranksums' p). The normal approximation alone overstates small groups'
+    significance: 3 against 3 fully separated gives p = 0.05, where no arrangement of 6 ranks
+    can go below the exact 2/C(6,3) = 0.1.
 
     Args:
         values: ``[runs]`` per-run values (e.g. crossover frequencies in rad/s). Non-finite
@@ -279,7 +291,9 @@ def compare_conditions(values, conditions: Sequence[str], *, pair: tuple[str, st
 
     Returns:
         dict(test="wilcoxon-rank-sum", conditions=(a, b), statistic (the normal z of the
-        rank sum of a), p, rank_sum (of a), n=(na, nb), mean=(..), median=(..), dropped).
+        rank sum of a, tie-corrected), p, method ("exact" or "asymptotic"), rank_sum (of a),
+        n=(na, nb), mean=(..), median=(..), dropped). Labels are compared as text
+        (``str``), ``pair`` too.
     """
     values = np.asarray(values, dtype=np.float64).ravel()
     labels = np.asarray([str(c) for c in conditions])
@@ -290,6 +304,7 @@ def compare_conditions(values, conditions: Sequence[str], *, pair: tuple[str, st
         if len(present) != 2:
             raise ValueError(f"conditions hold {len(present)} labels {present}; pass pair=(a, b) to choose two")
         pair = (present[0], present[1])
+    pair = tuple(str(label) for label in pair)
     if pair[0] == pair[1]:
         raise ValueError(f"pair={tuple(pair)!r} compares condition {pair[0]!r} with itself; name two conditions")
     for label in pair:
@@ -299,15 +314,24 @@ def compare_conditions(values, conditions: Sequence[str], *, pair: tuple[str, st
     groups = [values[(labels == label) & finite] for label in pair]
     if min(g.size for g in groups) == 0:
         raise ValueError(f"a condition has no finite values: n = {tuple(g.size for g in groups)} for {pair}")
-    result = scipy.stats.ranksums(groups[0], groups[1])
-    ranks = scipy.stats.rankdata(np.concatenate(groups))
+    pooled = np.concatenate(groups)
+    na, nb = groups[0].size, groups[1].size
+    total = na + nb
+    tied = np.unique(pooled, return_counts=True)[1]
+    method = "exact" if min(na, nb) <= EXACT_RANK_SUM_MAX and np.all(tied == 1) else "asymptotic"
+    p = scipy.stats.mannwhitneyu(groups[0], groups[1], alternative="two-sided", use_continuity=False,
+                                 method=method).pvalue
+    rank_sum = scipy.stats.rankdata(pooled)[:na].sum()
+    spread = na * nb / 12.0 * (total + 1 - np.sum(tied**3 - tied) / max(total * (total - 1), 1))
+    statistic = (rank_sum - na * (total + 1) / 2.0) / np.sqrt(spread) if spread > 0 else np.nan
     return dict(
         test="wilcoxon-rank-sum",
         conditions=tuple(pair),
-        statistic=float(result.statistic),
-        p=float(result.pvalue),
-        rank_sum=float(ranks[: groups[0].size].sum()),
-        n=(groups[0].size, groups[1].size),
+        statistic=float(statistic),
+        p=float(p),
+        method=method,
+        rank_sum=float(rank_sum),
+        n=(na, nb),
         mean=(float(groups[0].mean()), float(groups[1].mean())),
         median=(float(np.median(groups[0])), float(np.median(groups[1]))),
         dropped=int(sum(((labels == label) & ~finite).sum() for label in pair)),

@@ -31,6 +31,10 @@ from pvid_jax.sampled import table1, w_prime
 
 __all__ = ["ArxFit", "ArxModel", "arx_model", "fit_arx"]
 
+NULL_SHARE = 1e-12
+"""A coefficient whose squared share in the observation matrix's null space exceeds this is
+undetermined (standard error inf); rounding leaves the others about 1e-30."""
+
 
 def _z_of_w_prime(omega, dt):
     """z = (1 + j omega T/2)/(1 - j omega T/2): the point of the unit circle read as w' = j omega."""
@@ -139,7 +143,9 @@ class ArxFit:
         n_rows: number of regression rows used.
         stderr: ``[..., coefficients]`` standard errors of the free a's, the b's (as Table 1
             writes them) and B, in that order: the diagonal of s²·(XᵀX)⁻¹, s² the squared
-            errors over n_rows less the coefficients (white equation errors assumed).
+            errors over n_rows less the coefficients (white equation errors assumed); inf for
+            the coefficients that a rank-deficient observation matrix leaves undetermined
+            (those with a share in its null space).
         rank: numerical rank of that observation matrix (singular values above
             max(rows used, columns)·eps of the largest, as numpy.linalg.matrix_rank). Below
             ``n_estimated`` the input does not excite the structure: the coefficients are then the minimum-norm solution, not
@@ -224,7 +230,7 @@ class ArxFit:
 
 def _fit_one(y, u, sample_mask, target_mask, *, n_a, n_b, integrator, b_scale, bias):
     """Least-squares ARX of one run: y, u, sample_mask, target_mask ``[samples]`` -> (theta,
-    r2, cond, rows, sum of squared errors, rank of the observation matrix, diag of (XᵀX)⁺).
+    r2, cond, rows, sum of squared errors, rank of the observation matrix, diag of (XᵀX)⁻¹).
 
     theta = [a free..., b..., B?]. A row n is used where the samples n-L..n are all real and
     target_mask[n]; the others are zeroed, which removes them from the normal equations and
@@ -258,8 +264,11 @@ def _fit_one(y, u, sample_mask, target_mask, *, n_a, n_b, integrator, b_scale, b
     residual = (target - prediction) * weight
     r2 = 1.0 - jnp.sum(residual**2) / jnp.sum((target * weight) ** 2)
     condition = singular[0] / singular[-1]
-    # diag (XᵀX)⁺ from the SVD: the coefficients' variances per unit error variance
+    # diag (XᵀX)⁻¹ from the SVD: the coefficients' variances per unit error variance; infinite
+    # for a coefficient with a share in the null space (rank deficient: the data do not fix it)
     unit_variance = jnp.sum(right_t**2 * jnp.where(singular > cutoff, 1.0 / safe**2, 0.0)[:, None], axis=0)
+    undetermined = jnp.sum(right_t**2 * (singular <= cutoff)[:, None], axis=0) > NULL_SHARE
+    unit_variance = jnp.where(undetermined, jnp.inf, unit_variance)
     return theta, r2, condition, jnp.sum(valid), jnp.sum(residual**2), jnp.sum(singular > cutoff), unit_variance
 
 

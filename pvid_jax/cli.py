@@ -448,7 +448,7 @@ def _fourier_document(points: FourierPoints, summary: FitSummary, source: str):
     between the fitted open loop and the points, over the run's points."""
     from pvid_jax import report
 
-    magnitude_db, phase_deg = report.magnitude_phase(points.ratio)
+    magnitude_db, phase_deg = report.magnitude_phase(points.ratio, points.omega)  # --frequencies in any order
     with np.errstate(divide="ignore", invalid="ignore"):
         difference = summary.response_at(points.omega) / points.ratio
         db, deg = np.abs(20 * np.log10(np.abs(difference))), np.abs(np.degrees(np.angle(difference)))
@@ -529,10 +529,10 @@ def compare_crossover(summary: FitSummary, conditions) -> dict | None:
     except ValueError as error:
         pair = list(dict.fromkeys(conditions))
         labels = np.asarray(conditions, dtype=object)
-        return {"test": "wilcoxon-rank-sum", "conditions": pair, "statistic": None, "p": None,
+        return {"test": "wilcoxon-rank-sum", "conditions": pair, "statistic": None, "p": None, "method": None,
                 "n": [int(np.sum(np.isfinite(wc[labels == c]))) for c in pair], "reason": str(error)}
     return {"test": result["test"], "conditions": list(result["conditions"]), "statistic": result["statistic"],
-            "p": result["p"], "n": list(result["n"]), "dropped": result["dropped"]}
+            "p": result["p"], "method": result["method"], "n": list(result["n"]), "dropped": result["dropped"]}
 
 
 # --------------------------------------------------------------------------- figures shared by both commands
@@ -694,7 +694,7 @@ def _truth_separation_text(truth_wc, truth_p: float, conditions) -> str:
     spread = f"{100 * synthetic.PARAMETER_SPREAD['wc']:.0f} %"
     if a.min() > b.max() or b.min() > a.max():
         how = (f"do not overlap between the conditions, so the truth itself separates them with p = {truth_p:.2g}, "
-               "the least a rank-sum test of these run counts can give")
+               "the least the rank-sum test's normal approximation gives for these run counts")
     else:
         how = f"overlap a little between the conditions; the truth separates them with p = {truth_p:.2g}"
     return (f"The simulated pilots' true crossovers, drawn with a spread of {spread} around the seed's condition "
@@ -1143,7 +1143,7 @@ def _fit_summary_text(summary: FitSummary, runs, statistics: dict, comparison: d
             lines.append(f"Wilcoxon rank-sum on wc, {a} vs {b}: not computed ({comparison['reason']})")
         else:
             lines.append(f"Wilcoxon rank-sum on wc, {a} vs {b}: statistic {comparison['statistic']:.3f}, "
-                         f"p = {comparison['p']:.3g}")
+                         f"p = {comparison['p']:.3g} ({comparison['method']})")
     return "\n".join(lines)
 
 

@@ -143,10 +143,11 @@ class Points:
     marker: str = "o"
 
 
-def magnitude_phase(response) -> tuple[np.ndarray, np.ndarray]:
+def magnitude_phase(response, omega=None) -> tuple[np.ndarray, np.ndarray]:
     """Magnitude in dB and phase in deg of complex responses ``[..., freqs]``.
 
-    The phase is unwrapped along frequency, and each run is put on the branch whose
+    The phase is unwrapped along frequency (in ascending ``omega``, ``[..., freqs]`` rad/s;
+    None: the responses are in ascending frequency), and each run is put on the branch whose
     lowest-frequency phase lies within 180 deg of the runs' circular mean there, itself
     taken in (-270, 90] deg (loop responses lag), so runs can be averaged.
     """
@@ -154,10 +155,12 @@ def magnitude_phase(response) -> tuple[np.ndarray, np.ndarray]:
     with np.errstate(divide="ignore", invalid="ignore"):
         magnitude_db = 20.0 * np.log10(np.abs(response))
     # over each run's finite entries: a NaN filled in could move the later phases by 360 deg
-    phase = np.degrees(_unwrapped_phase(response)) if response.size else np.zeros(response.shape)
+    phase = np.degrees(_unwrapped_phase(response, omega)) if response.size else np.zeros(response.shape)
     if phase.shape[-1] > 0:
         rows = phase.reshape(-1, phase.shape[-1])
-        first = rows[np.arange(rows.shape[0]), np.argmax(np.isfinite(rows), axis=1)][:, None]  # NaN: none
+        rank = np.arange(rows.shape[1]) if omega is None else np.broadcast_to(omega, phase.shape).reshape(rows.shape)
+        lowest = np.argmin(np.where(np.isfinite(rows), rank, np.inf), axis=1)
+        first = rows[np.arange(rows.shape[0]), lowest][:, None]  # NaN: none
         have = np.isfinite(first)
         # circular mean of the first phases, placed in (-270, 90] deg: loops lag
         mean_direction = np.angle(np.sum(np.where(have, np.exp(1j * np.radians(np.where(have, first, 0.0))), 0.0)))

@@ -200,6 +200,28 @@ def test_compare_conditions_against_mannwhitneyu_and_hand_rank_sum():
     np.testing.assert_allclose(result["median"], (np.median(three_g), np.median(level)))
 
 
+def test_compare_conditions_is_exact_for_small_groups_and_corrects_for_ties():
+    # 3 against 3, fully separated: the exact two-sided p is 2 of the C(6, 3) = 20 arrangements;
+    # the normal approximation (scipy.stats.ranksums) gave 0.0495
+    result = compare_conditions([1.0, 1.1, 1.2, 2.0, 2.1, 2.2], ["a"] * 3 + ["b"] * 3)
+    assert result["method"] == "exact" and result["p"] == pytest.approx(2 / 20, rel=1e-12)
+    # tied values: the normal approximation with the tie correction (ranksums has none: 0.0209)
+    a = np.array([1.7, 1.7, 1.7, 1.8, 1.8, 1.6, 1.7, 1.8, 1.7, 1.6])
+    b = np.array([1.6, 1.6, 1.7, 1.6, 1.5, 1.6, 1.7, 1.6])
+    result = compare_conditions(np.r_[a, b], ["a"] * 10 + ["b"] * 8)
+    oracle = scipy.stats.mannwhitneyu(a, b, use_continuity=False, method="asymptotic")
+    assert result["method"] == "asymptotic" and result["p"] == pytest.approx(oracle.pvalue, rel=1e-12)
+    # z by hand: (W - na (N + 1)/2) / sqrt(na nb / 12 (N + 1 - sum(t^3 - t) / (N (N - 1))))
+    _, counts = np.unique(np.r_[a, b], return_counts=True)
+    w = scipy.stats.rankdata(np.r_[a, b])[:10].sum()
+    z = (w - 10 * 19 / 2) / np.sqrt(10 * 8 / 12 * (19 - np.sum(counts**3 - counts) / (18 * 17)))
+    assert result["statistic"] == pytest.approx(z, rel=1e-12) and 2 * scipy.stats.norm.sf(abs(z)) == pytest.approx(
+        result["p"], rel=1e-12)
+    # labels compared as text, the pair too (pair=(1, 0) said "condition 1 not found; the labels are ['0', '1']")
+    result = compare_conditions([1.0, 1.1, 1.2, 2.0, 2.1, 2.2], [0, 0, 0, 1, 1, 1], pair=(1, 0))
+    assert result["conditions"] == ("1", "0") and result["mean"] == pytest.approx((2.1, 1.1))
+
+
 def test_compare_conditions_needs_two_labels():
     with pytest.raises(ValueError, match="3 labels"):
         compare_conditions([1, 2, 3], ["a", "b", "c"])

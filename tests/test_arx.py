@@ -377,6 +377,12 @@ def test_rank_equals_numpy_matrix_rank_and_flags_an_input_that_does_not_excite()
         phi, _ = regressors(y, signal, 3, 3)
         assert fit.rank[0] == np.linalg.matrix_rank(phi)
         assert bool(fit.rank[0] == fit.n_estimated == 7) is full
+        # the coefficients in numpy's null space of the regressors have no standard error
+        # (they were given the pseudo-inverse's small finite ones); the others keep theirs
+        null = np.linalg.svd(phi)[2][np.linalg.matrix_rank(phi):]
+        undetermined = (null**2).sum(axis=0) > 1e-6
+        assert undetermined.sum() == (0 if full else 3)
+        assert np.all(np.isinf(fit.stderr[0][undetermined])) and np.all(np.isfinite(fit.stderr[0][~undetermined]))
     from pvid_jax.cli import fit_arx_summary
 
     summary = fit_arx_summary(one_run(y, u), entry=8)

@@ -1,6 +1,6 @@
 """End-to-end tests of the ``pvid`` command, in subprocesses (the bad-input cases but one in this process).
 
-References (none of them the library's own code): scipy.stats.ranksums; the simulation
+References (none of them the library's own code): scipy.stats.ranksums and mannwhitneyu; the simulation
 truth of pvid_jax.synthetic; an ARX least-squares fit and its w' crossover written here with
 NumPy; the seed loop's analytic crossover; Fourier coefficients of the cphs2017 recordings
 computed here with NumPy; an analytic crossover-model response; the PNG format's header.
@@ -306,7 +306,9 @@ def test_fit_json_document_and_report(campaign_folder, clean_campaign, tmp_path)
     comparison = document["comparison"]
     assert comparison["test"] == "wilcoxon-rank-sum" and comparison["conditions"] == ["3g", "level"]
     assert comparison["statistic"] == pytest.approx(reference.statistic, rel=1e-12)
-    assert comparison["p"] == pytest.approx(reference.pvalue, rel=1e-12)
+    # 3 runs against 3: the exact p (the normal approximation's is below any the ranks allow)
+    exact = scipy.stats.mannwhitneyu(wc[labels == "3g"], wc[labels == "level"], method="exact")
+    assert comparison["method"] == "exact" and comparison["p"] == pytest.approx(exact.pvalue, rel=1e-12)
     settings = document["settings"]
     assert settings["model"] == "arx:8" and settings["input"] == "e" and settings["forcing"] == "forcing"
     assert settings["dt_s"] == pytest.approx(runs.dt, rel=1e-9)
@@ -314,7 +316,7 @@ def test_fit_json_document_and_report(campaign_folder, clean_campaign, tmp_path)
     # the terminal summary: a row per run, the means, the test
     for name in runs.names:
         assert re.search(rf"^{name}\.csv\s+(3g|level)\s+yes\s", result.stdout, re.M)
-    assert f"p = {reference.pvalue:.3g}" in result.stdout
+    assert f"p = {exact.pvalue:.3g} (exact)" in result.stdout
     check_report_folder(report_dir)
     names = {p.name for p in report_dir.glob("*.png")}
     assert {"bode_arx_8_3g.png", "bode_arx_8_level.png", "crossover_by_condition.png"} <= names
@@ -697,8 +699,8 @@ def test_statistics_leave_out_runs_that_did_not_converge():
     assert statistics["3g"]["tau_mean"] == pytest.approx(0.1) and statistics["level"]["vaf_mean"] == pytest.approx(40.0)
     assert statistics["3g"]["n_not_converged"] == 1 and statistics["3g"]["n_without_crossover"] == 0
     comparison = compare_crossover(summary, conditions)
-    reference = scipy.stats.ranksums([2.0, 2.4], [1.5, 1.7])
-    assert comparison["n"] == [2, 2] and comparison["p"] == pytest.approx(reference.pvalue)
+    # fully separated 2 against 2: the exact p is 2 of the C(4, 2) = 6 arrangements
+    assert comparison["n"] == [2, 2] and comparison["p"] == pytest.approx(2 / 6)
 
 
 @pytest.fixture

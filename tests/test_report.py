@@ -70,6 +70,11 @@ def test_magnitude_phase_unwraps_delay_and_aligns_runs():
     np.testing.assert_allclose(phase, expected, atol=1e-9)
     magnitude_db, _ = report.magnitude_phase(runs[0])
     np.testing.assert_allclose(magnitude_db, 20 * np.log10(1.5 / omega), atol=1e-12)
+    # frequencies in any order (pvid fit --frequencies 9.1,0.5,...): unwrapped along ascending
+    # frequency (9.1 rad/s came out +61.4 deg instead of -298.6 when unwrapped in the given order)
+    sines = np.array([9.1, 0.5, 2.9, 1.3, 5.3])
+    _, phase = report.magnitude_phase(2.0 / (1j * sines) * np.exp(-0.4j * sines), sines)
+    np.testing.assert_allclose(phase, -90.0 - np.degrees(0.4 * sines), atol=1e-9)
     # Runs either side of the +/-180 deg cut are put on one branch before averaging.
     straddling = np.exp(-1j * np.radians([[179.0, 185.0], [181.0, 186.0]]))
     _, phase = report.magnitude_phase(straddling)
