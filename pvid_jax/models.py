@@ -173,6 +173,30 @@ def _section_phase(kind: str, values, omega):
     return -jnp.arctan2(2.0 * zeta * wn * omega, wn**2 - omega**2)
 
 
+PHASE_GRID = 2048
+"""Points of :func:`_numerator_phase`'s unwrapping grid (log-spaced)."""
+
+
+def _numerator_phase(numerator, omega):
+    """Continuous angle (rad) of 1 + n_1 s + ... + n_m s^m at s = jω: unwrapped in ascending
+    frequency along a log grid of :data:`PHASE_GRID` points from 1000 times below both its
+    smallest possible root (Cauchy's bound |n_0| / (|n_0| + max |n_j|)) and omega, where the
+    angle is 0, up to max omega, the requested points merged in. So a frequency's phase does
+    not depend on which others are asked for (it did when only they were unwrapped: 30 rad/s
+    came out 360 deg apart alone and among 0.1-30 rad/s). Exact while no factor's angle
+    moves by π between grid points (a zero pair damped less than about 0.01)."""
+    coefficients = jnp.stack([jnp.asarray(c) for c in numerator])
+    shape = jnp.shape(omega)
+    omega = jnp.ravel(jnp.asarray(omega, dtype=coefficients.dtype))
+    lowest_root = jnp.abs(coefficients[0]) / (jnp.abs(coefficients[0]) + jnp.max(jnp.abs(coefficients[1:])))
+    low = 1e-3 * jnp.minimum(lowest_root, jnp.min(omega))
+    grid = jnp.exp(jnp.linspace(jnp.log(low), jnp.log(jnp.max(omega)), PHASE_GRID))
+    merged = jnp.concatenate([grid, omega])
+    order = jnp.argsort(merged)
+    angle = jnp.unwrap(jnp.angle(jnp.polyval(coefficients[::-1], 1j * merged[order])))
+    return angle[jnp.argsort(order)][PHASE_GRID:].reshape(shape)
+
+
 @dataclass(frozen=True)
 class Model:
     """A continuous model structure H(s)·e^{-tau s}; static, hashable, values kept apart.
@@ -395,8 +419,8 @@ class Model:
 
         Sums the factors' own continuous angles (an integrator -π/2, a lag -atan2(ω, b), a
         second-order section in (-π, 0)); the numerator's angle is analytic up to degree 2
-        and, for higher degrees, unwrapped along ``omega`` (then ascending from a low
-        frequency). K > 0, so the gain adds nothing.
+        and, for higher degrees, unwrapped along a dense grid (:func:`_numerator_phase`),
+        whatever frequencies are asked for. K > 0, so the gain adds nothing.
         """
         omega = jnp.asarray(omega)
         gain, numerator, values = self.factors(params)
@@ -409,8 +433,7 @@ class Model:
             # arg of (1 - n2 ω²) + j n1 ω is continuous in ω unless n1 = 0 exactly
             total = total + jnp.arctan2(numerator[1] * omega, 1.0 - numerator[2] * omega**2)
         elif len(numerator) > 3:
-            values_n = jnp.polyval(jnp.stack([jnp.asarray(c) for c in numerator[::-1]]), 1j * omega)
-            total = total + jnp.unwrap(jnp.angle(values_n))
+            total = total + _numerator_phase(numerator, omega)
         if self.delay:
             total = total - omega * params["tau"]
         return total

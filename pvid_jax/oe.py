@@ -850,7 +850,10 @@ def _plant_key(plant):
         raise ValueError(f"plant must be (num, den): two sequences of polynomial coefficients in s, highest power "
                          f"first; got {plant!r}") from None
     for name, p in (("numerator", num), ("denominator", den)):
-        if p.ndim != 1 or p.size == 0 or not np.all(np.isfinite(p)):
+        if p.ndim != 1:
+            raise ValueError(f"plant {name} must be a flat sequence of coefficients (one transfer function), not "
+                             f"an array of {p.ndim} dimensions; got {plant!r}")
+        if p.size == 0 or not np.all(np.isfinite(p)):
             raise ValueError(f"plant {name} must be finite coefficients, not all zero; got {plant!r}")
     if num.size > den.size:
         raise ValueError(f"plant must be proper (num degree <= den degree); got num={tuple(num)}, den={tuple(den)}")
@@ -1125,26 +1128,31 @@ def _plant_response(plant, omega):
 
 
 def _plant_phase(plant, omega):
-    """Continuous phase (rad) of the plant along omega > 0: the sum of root-factor angles."""
+    """Continuous phase (rad) of the plant along omega > 0, on the branch that starts from its
+    low-frequency sign: the sum of root-factor angles, each zero at omega = 0 (a right-half-plane
+    root's factor taken as r - s, its sign moved into the gain), plus -pi for a negative gain
+    and ±pi/2 per root at the origin. So (-s + 2)/(s² + 3s + 2) starts at 0, not at 360 deg."""
     omega = np.asarray(omega, float)
     if plant is None:
         return np.zeros_like(omega)
     num, den = (np.trim_zeros(np.asarray(p, float), "f") for p in plant)
+    sign = np.sign(num[0] / den[0])
 
     def angles(roots):
+        nonlocal sign
         total = np.zeros_like(omega)
         for r in roots:
             if abs(r.real) < 1e-12 * max(1.0, abs(r)):
                 total += np.where(omega > r.imag, np.pi / 2, -np.pi / 2)
             elif r.real < 0:
                 total += np.arctan2(omega - r.imag, -r.real)
-            else:
-                total += np.pi + np.arctan2(-(omega - r.imag), r.real)
+            else:  # s - r = -(r - s)
+                total += np.arctan2(-(omega - r.imag), r.real)
+                sign = -sign
         return total
 
-    gain = num[0] / den[0]
-    base = 0.0 if gain > 0 else np.pi
-    return base + angles(np.roots(num)) - angles(np.roots(den))
+    phase = angles(np.roots(num)) - angles(np.roots(den))
+    return phase + (0.0 if sign > 0 else -np.pi)
 
 
 def _band_weights(runs: Runs, grid):
@@ -1274,7 +1282,8 @@ def _initial_estimates(runs: Runs, cfg: _Config, *, init, starts, delay_range, i
             if not np.all(np.isfinite(np.asarray(value, float))):
                 raise ValueError(f"init[{name!r}] must be finite; got {value!r}")
         if "tau" in init:  # every start begins at the given delay
-            delays = np.full(len(delays), float(init["tau"]) if np.size(init["tau"]) == 1 else np.nan)
+            one = np.size(init["tau"]) == 1  # a scalar, or [runs] of one run
+            delays = np.full(len(delays), np.asarray(init["tau"], float).reshape(-1)[0] if one else np.nan)
     else:
         raise ValueError(f"Unknown init: {init!r}. It needs to be 'arx' or a dict of parameter values")
     for i in range(runs.n_runs):
@@ -1553,9 +1562,11 @@ class OEFit:
         vaf: ``[runs]`` variance accounted for, 1 - var(y - ŷ)/var(y), ŷ the simulated output.
         r2: ``[runs]`` 1 - Σ(y - ŷ)²/Σy² (the seed's Eq. 14 form) of the simulated output.
         simulated: ``[runs, channels, samples]`` ŷ, the fitted model's simulated measured
-            channels (no noise model; what vaf and r2 compare with y), NaN over the burn-in
-            (``settings["burn_in_samples"]``: not fitted, since the input before the record
-            is unknown) and past each run's length. Its initial state and biases are those that fit y best in simulation
+            channels (no noise model; what vaf and r2 compare with y), NaN where not fitted:
+            over the burn-in (``settings["burn_in_samples"]``, since the input before the
+            record is unknown), over a run's last samples that the hold reads ahead (2 for
+            ``"cubic"``, 1 for ``"foh"``: the input after the record is unknown too) and past
+            each run's length. Its initial state and biases are those that fit y best in simulation
             (least squares, as MATLAB's compare estimates them); with a noise model they differ
             from ``x0`` and ``bias``, which minimise the whitened errors and, where the noise
             model nearly integrates, are barely determined. Channel 0 is the output; a
@@ -1813,7 +1824,9 @@ def fit_oe(
             measured output (with a plant: the pilot's output and the error). Consistent under
             remnant. The delay inside the loop is an order-``loop_pade_order`` Padé
             approximant (the cubic interpolation of a signal simulated inside the loop would
-            be non-causal); the forcing itself is taken with the cubic hold. A start counts
+            be non-causal); the forcing itself is taken with the hold ``delay`` names
+            (``"cubic"``, ``"foh"`` or ``"zoh"``; ``"pade:N"`` is refused: give
+            ``loop_pade_order=N``). A start counts
             only where that approximant is within :data:`PADE_PHASE_TOL_DEG` of e^{-jωτ} at
             its crossover (a run with none: ``result`` ``"delay_beyond_pade_range"``).
         plant: known Yc as (num, den), descending powers of s. The model is then Yp;
@@ -1892,6 +1905,10 @@ def fit_oe(
     noise = _noise.parse_noise_model(noise_model)
     if forcing_enters not in ("error", "plant-input"):
         raise ValueError(f"Unknown forcing_enters: {forcing_enters!r}. It needs to be one of ['error', 'plant-input']")
+    if closed_loop and pade_order:  # was ignored: the loop's delay is loop_pade_order's approximant
+        raise ValueError(f"delay={delay!r} with closed_loop=True: the delay inside the simulated loop is always a "
+                         "Padé approximant of order loop_pade_order, and delay= names only how the forcing is taken "
+                         "between samples ('cubic', 'foh' or 'zoh'); pass loop_pade_order instead")
     if forcing_enters == "plant-input" and (plant is None or not closed_loop):
         raise ValueError("forcing_enters='plant-input' needs closed_loop=True and a plant")
     if solver not in _SOLVERS:
@@ -2068,9 +2085,7 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
     n_states = beta.shape[1] - channels
     n_estimated = z_best.shape[1] + n_linear
     aic, bic = _uncertainty.information_criteria(log_likelihood, n_estimated, channels * n_used)
-    k = np.arange(n_samples)[None, None, :]
-    unfitted = (k >= runs.lengths[:, None, None]) | (k < settings["burn_in_samples"])
-    simulated = np.where(unfitted, np.nan, data["y"] - simulation_error)
+    simulated = np.where(weight[:, None, :] > 0, data["y"] - simulation_error, np.nan)  # the samples vaf reads
     return OEFit(
         model=model, plant=cfg.plant, params=physical, tau=tau, converged=converged,
         result=tuple(_RESULT_NAMES[c] for c in code_best), n_steps=np.asarray(steps), cost=cost_best,

@@ -149,11 +149,39 @@ def test_phase_is_the_unwrapped_continuous_phase(label, model, p, reference, tau
     expected = np.unwrap(np.angle(reference_response(reference, tau, omega)))
     with jax.enable_x64(True):
         phase = np.asarray(model.phase(jax_params(p), omega))
-        # a sparse grid gives the same values wherever the phase is analytic (numerator degree <= 2)
+        # a sparse grid, one frequency alone, or the frequencies in any order give the same
+        # values (numerators of degree 3 and 4 were unwrapped along the frequencies asked for)
         sparse = np.asarray(model.phase(jax_params(p), omega[::700]))
+        alone = np.asarray(model.phase(jax_params(p), omega[-1:]))
+        shuffled = np.asarray(model.phase(jax_params(p), omega[::-350]))
     np.testing.assert_allclose(phase, expected, atol=1e-9)
-    if len(model.factors(p)[1]) <= 3:
-        np.testing.assert_allclose(sparse, expected[::700], atol=1e-9)
+    np.testing.assert_allclose(sparse, expected[::700], atol=1e-9)
+    np.testing.assert_allclose(alone, expected[-1:], atol=1e-9)
+    np.testing.assert_allclose(shuffled, expected[::-350], atol=1e-9)
+
+
+@pytest.mark.parametrize("plant", [((-1.0, 2.0), (1.0, 3.0, 2.0)), ((1.0, -2.0), (-1.0, -3.0, -2.0)),
+                                   ((1.0, -1.0, 4.0), (1.0, 2.0, 3.0))])
+def test_crossover_with_a_non_minimum_phase_plant_is_on_the_branch_from_low_frequency(plant):
+    # Yc with a right-half-plane zero (written either way, or a complex pair): the phase margin
+    # came out 360 deg off (364.4 instead of 4.4 deg; tau_e -6.09 s instead of 1.90 s).
+    # Reference: control.tf's response unwrapped on a dense grid from 1e-4 rad/s, where the loop
+    # wc/s e^{-tau s} Yc has its low-frequency phase (-90 deg), and |L| = 1 by scipy's brentq.
+    import scipy.optimize
+    from pvid_jax.oe import FittedModel
+
+    wc, tau = 1.0, 0.1
+    loop = lambda w: (wc / S * control.tf(*plant))(1j * np.asarray(w)) * np.exp(-1j * np.asarray(w) * tau)
+    grid = np.geomspace(1e-4, 1e2, 200_000)
+    magnitude = np.abs(loop(grid))
+    k = np.flatnonzero(np.diff(np.sign(np.log(magnitude))))[0]
+    w_c = scipy.optimize.brentq(lambda w: np.log(np.abs(loop(w))), grid[k], grid[k + 1], xtol=1e-14)
+    phase = np.interp(w_c, grid, np.unwrap(np.angle(loop(grid))))
+    expected_pm = 180.0 + np.degrees(phase)
+    result = FittedModel(model=get_model("crossover"), params={"wc": wc, "tau": tau}, plant=plant).crossover()
+    assert result["wc"] == pytest.approx(w_c, rel=1e-9)
+    assert result["phase_margin_deg"] == pytest.approx(expected_pm, abs=1e-5)
+    assert result["tau_e"] == pytest.approx(np.radians(90.0 - expected_pm) / w_c, rel=1e-6)
 
 
 def test_frequency_response_in_float32():

@@ -46,7 +46,7 @@ def test_seed_loop_noise_free_crossover_nm():
     assert fit.params["zeta"][0] == pytest.approx(0.2, rel=2e-2)
     assert fit.crossover()["wc"][0] == pytest.approx(truth["wc"], rel=3e-3)
     # the simulated output reproduces the fine-grid simulation's samples (measured: 5e-5 of the peak)
-    fitted = slice(fit.settings["burn_in_samples"], None)
+    fitted = slice(fit.settings["burn_in_samples"], -2)  # the cubic hold's look-ahead ends 2 samples early
     assert fit.simulated.shape == (1, 1, runs.n_samples)
     error = fit.simulated[0, 0, fitted] - runs.output[0, fitted]
     assert np.max(np.abs(error)) < 5e-4 * np.max(np.abs(runs.output[0]))
@@ -194,6 +194,13 @@ def test_the_simulated_output_fits_its_initial_state_and_bias_to_the_output():
     np.testing.assert_allclose(errors.mean(axis=1), 0.0, atol=1e-6 * runs.output.std())
     assert np.all(fit.r2 >= fit.vaf - 1e-9) and np.all(fit.vaf > 0.95)
     assert np.all(np.isnan(fit.simulated[:, :, : fit.settings["burn_in_samples"]]))  # not fitted
+    assert np.all(np.isnan(fit.simulated[:, :, -2:]))  # nor the samples the hold reads ahead of
+    # VAF and R² recomputed from y and every sample simulated holds (they read 2 samples fewer)
+    for i in range(runs.n_runs):
+        held = ~np.isnan(fit.simulated[i, 0])
+        error = runs.output[i, held] - fit.simulated[i, 0, held]
+        assert fit.vaf[i] == pytest.approx(1 - np.var(error) / np.var(runs.output[i, held]), rel=1e-12)
+        assert fit.r2[i] == pytest.approx(1 - np.sum(error**2) / np.sum(runs.output[i, held] ** 2), rel=1e-12)
 
 
 def test_delay_identifiability_flag():
@@ -230,6 +237,9 @@ def test_dict_start_without_tau_takes_the_start_delays():
     assert fit.converged[0]
     assert abs(fit.tau[0] - 0.15) < 2e-3
     assert fit.params["wn"][0] == pytest.approx(10.0, rel=2e-2)
+    # tau as [runs] of one run, as the docstring allows (a bare TypeError from float() before)
+    fit = fit_oe(runs, model="crossover-nm", starts=2, init={"K": [1.9], "wn": 9.0, "zeta": 0.3, "tau": [0.14]})
+    assert np.all(fit.start_delays == 0.14) and fit.converged[0] and abs(fit.tau[0] - 0.15) < 2e-3
 
 
 @pytest.mark.parametrize("init, message", [

@@ -207,6 +207,7 @@ def test_bad_group_settings_are_refused(keyword, value):
     (dict(plant=((np.nan,), (1.0, 0.0))), "plant numerator must be finite"),
     (dict(plant=((), (1.0, 0.0))), "plant numerator must be finite coefficients, not all zero"),
     (dict(plant=((1.0,), (0.0, 0.0))), "plant denominator must be finite coefficients, not all zero"),
+    (dict(plant=([[1.0]], [[1.0, 0.0]])), "plant numerator must be a flat sequence of coefficients"),
     (dict(delay_range=(0.1,)), "delay_range must be"),
     (dict(delay_range=(0.1, np.inf)), "delay_range must be"),
     (dict(burn_in=np.nan), "burn_in must be a finite"),
@@ -215,6 +216,8 @@ def test_bad_group_settings_are_refused(keyword, value):
     (dict(cost_tol="1e-3"), "cost_tol must be a number > 0; got '1e-3'"),
     (dict(rtol=0.0), "rtol must be a number > 0"),
     (dict(init={"wc": np.nan, "tau": 0.2}), r"init\['wc'\] must be finite"),
+    # ignored before: the loop's delay is loop_pade_order's approximant whatever delay= said
+    (dict(closed_loop=True, delay="pade:4"), r"delay='pade:4' with closed_loop=True: .* pass loop_pade_order"),
 ])
 def test_bad_fit_settings_are_refused_or_normalised(keywords, message):
     if message is None:  # the plant's leading zeros are trimmed before anything uses it
