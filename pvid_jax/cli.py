@@ -463,10 +463,13 @@ def _fourier_document(points: FourierPoints, summary: FitSummary, source: str):
     return section, (median(db), median(deg))
 
 
-def _fourier_summary_line(points: FourierPoints, misfit, source: str) -> str:
+def _fourier_summary_line(points: FourierPoints, misfit, source: str, converged) -> str:
+    """The points' line of the summary; the misfit's median over the runs that converged."""
     n = np.sum(np.any(np.isfinite(points.omega), axis=0))
-    db, deg = (np.nanmedian(m) if np.isfinite(m).any() else np.nan for m in misfit)
-    return (f"Fourier points at {n} frequencies ({source}); the fitted open loop against them, the median over runs "
+    converged = np.asarray(converged, bool)
+    db, deg = (np.nanmedian(m[converged]) if np.isfinite(m[converged]).any() else np.nan for m in misfit)
+    over = "runs" if converged.all() else f"the {converged.sum()} runs that converged"
+    return (f"Fourier points at {n} frequencies ({source}); the fitted open loop against them, the median over {over} "
             f"of each run's median |difference|: {db:.2f} dB, {deg:.1f} deg")
 
 
@@ -606,10 +609,11 @@ def condition_bode_figures(directory: Path, summaries: list[FitSummary], runs, *
         statistics = condition_statistics(reference, runs.conditions)
         for k, condition in enumerate(conditions):
             rows = np.flatnonzero(labels == condition)
+            fitted = lambda summary: rows[np.asarray(summary.converged, bool)[rows]]  # as the statistics
             bands = []
             for s_index, s in enumerate(group):
                 colour = report.condition_colour(k if len(group) == 1 else s_index)
-                bands.append(report.Band(_summary_label(s), s.omega, s.response[rows], colour=colour))
+                bands.append(report.Band(_summary_label(s), s.omega, s.response[fitted(s)], colour=colour))
             point_groups = []
             if points is not None:
                 point_groups.append(report.Points("Fourier coefficients", points.omega[rows], points.ratio[rows]))
@@ -619,7 +623,8 @@ def condition_bode_figures(directory: Path, summaries: list[FitSummary], runs, *
                                            np.mean(truth_curve[1][rows], axis=0), colour="0.35", style="--"))
             stats = statistics[condition]
             model = {"wc": stats["wc_mean"], "tau_e": stats["tau_e_mean"]}
-            r2 = np.nanmean(reference.r2[rows])
+            used = fitted(reference)
+            r2 = np.nanmean(reference.r2[used]) if used.size else np.nan
             note = f"{_summary_label(reference)}: mean R² = {r2:.4f}"
             if points is not None:
                 rho = rho_squared(points, rows)
@@ -634,7 +639,9 @@ def condition_bode_figures(directory: Path, summaries: list[FitSummary], runs, *
             number = f"{figure_numbers[g][k]:02d}" if figure_numbers else ""
             name = f"{prefix}{number}_{tag}_{_safe_name(condition or 'all')}.png"
             report.save_figure(figure, directory / name)
-            written.append((name, f"{heading}: bands are mean ± std over {rows.size} runs; the dotted line is the "
+            left_out = rows.size - used.size
+            over = f"{used.size} runs" + (f" ({left_out} that did not converge left out)" if left_out else "")
+            written.append((name, f"{heading}: bands are mean ± std over {over}; the dotted line is the "
                                   f"crossover model with the mean ωc and τe of {_summary_label(reference)}"))
     return written
 
@@ -661,13 +668,15 @@ def crossover_figure(directory: Path, summaries: list[FitSummary], runs, compari
 
 
 def time_history_figures(directory: Path, summaries: list[FitSummary], runs, rows, *, prefix: str,
-                         ylabel: str = "output") -> list[tuple[str, str]]:
+                         ylabel: str = "output", start: float = 0.0) -> list[tuple[str, str]]:
+    """``start``: the time (s from each run's first sample) of the runs' first sample, for
+    runs cut to a window (``pvid fit --window``)."""
     from pvid_jax import report
 
     written = []
     for i in rows:
         length = int(runs.lengths[i])
-        t = np.arange(length) * runs.dt
+        t = start + np.arange(length) * runs.dt
         predicted = {s.prediction_label: s.prediction[i, :length] for s in summaries
                      if np.any(np.isfinite(s.prediction[i, :length]))}
         if not predicted:
@@ -999,6 +1008,7 @@ def fit_command(args) -> int:
     from pvid_jax import __version__, report
     from pvid_jax.loading import SkippedFile, load_runs_report
     from pvid_jax.models import MODEL_NAMES
+    from pvid_jax.runs import first_sample_at
 
     model = args.model or _default_model(args)
     known = list(ARX_MODELS) + list(MODEL_NAMES)
@@ -1075,7 +1085,7 @@ def fit_command(args) -> int:
                                                         "detected in the forcing")
         for record, db, deg in zip(document["runs"], *misfit):
             record["fourier_misfit_db"], record["fourier_misfit_deg"] = db, deg
-        text += "\n" + _fourier_summary_line(points, misfit, document["fourier"]["source"])
+        text += "\n" + _fourier_summary_line(points, misfit, document["fourier"]["source"], summary.converged)
     print(text)
     if args.json:
         try:
@@ -1084,7 +1094,8 @@ def fit_command(args) -> int:
             raise UsageError(f"--json {args.json}: cannot be written ({err.strerror or err})") from None
         progress(f"wrote {args.json}") if long_batch else None
     if args.report:
-        fit_report(Path(args.report), summary, runs, document, points=points,
+        start = 0.0 if window is None else first_sample_at(window[0], runs.dt) * runs.dt
+        fit_report(Path(args.report), summary, runs, document, points=points, summary_text=text, start=start,
                    progress=progress if long_batch else None, time_histories=args.time_histories)
         print(f"report: {Path(args.report) / 'index.html'}")
     if summary.in_band is not None and not summary.in_band.all():
@@ -1133,10 +1144,16 @@ def _fit_summary_text(summary: FitSummary, runs, statistics: dict, comparison: d
             for i in range(runs.n_runs)]
     lines = [report.format_table(header, rows, title=f"pvid fit: model {summary.model}, {runs.n_runs} run(s), "
                                                      f"dt = {runs.dt:.6g} s")]
-    header = ["condition", "n", "wc mean", "wc std", "PM mean", "tau_e mean", "tau_e std", "tau mean"]
-    rows = [[c or "(none)", s["n"], s["wc_mean"], s["wc_std"], s["phase_margin_deg_mean"], s["tau_e_mean"],
-             s["tau_e_std"], s["tau_mean"]] for c, s in statistics.items()]
-    lines += ["", report.format_table(header, rows, title="per condition (wc rad/s, PM deg, tau s)")]
+    header = ["condition", "n", "not conv.", "no wc", "wc mean", "wc std", "PM mean", "tau_e mean", "tau_e std",
+              "tau mean"]
+    rows = [[c or "(none)", s["n"], s["n_not_converged"], s["n_without_crossover"], s["wc_mean"], s["wc_std"],
+             s["phase_margin_deg_mean"], s["tau_e_mean"], s["tau_e_std"], s["tau_mean"]] for c, s in statistics.items()]
+    lines += ["", report.format_table(header, rows, title="per condition (wc rad/s, PM deg, tau s; the means leave "
+                                                         "out the runs that did not converge, and wc, PM and tau_e "
+                                                         "those with no crossover below the Nyquist frequency)")]
+    for i in np.flatnonzero(~np.asarray(summary.converged, bool)):
+        reason = summary.messages[i] if i < len(summary.messages) else ""
+        lines.append(f"{runs.names[i]} did not converge: {reason or 'no reason given'}")
     if comparison is not None:
         a, b = comparison["conditions"]
         if comparison["p"] is None:
@@ -1152,11 +1169,12 @@ TIME_HISTORIES = 100
 0.3 s each); the report says how many it drew."""
 
 
-def fit_report(directory: Path, summary: FitSummary, runs, document: dict, *, points=None, progress=None,
-               time_histories: int | None = TIME_HISTORIES):
+def fit_report(directory: Path, summary: FitSummary, runs, document: dict, *, points=None, summary_text=None,
+               start: float = 0.0, progress=None, time_histories: int | None = TIME_HISTORIES):
     """The --report folder: Bode per condition (with the open-loop Fourier ``points``, if any),
     crossover strip plot, time histories (of the first ``time_histories`` runs; None: all),
-    table, JSON."""
+    table, JSON. ``summary_text``: the terminal's summary, shown as the page's (None: made here
+    without the Fourier points' line). ``start``: the time of the runs' first sample (a window's)."""
     from pvid_jax import report
 
     directory.mkdir(parents=True, exist_ok=True)
@@ -1174,12 +1192,13 @@ def fit_report(directory: Path, summary: FitSummary, runs, document: dict, *, po
     output = document["settings"]["output"]
     drawn = runs.n_runs if time_histories is None else min(time_histories, runs.n_runs)
     times = time_history_figures(directory, [summary], runs, range(drawn), prefix="time",
-                                 ylabel=f"output {output} (data units)")
+                                 ylabel=f"output {output} (data units)", start=start)
     times_text = "" if drawn == runs.n_runs else (
         f"The first {drawn} of {runs.n_runs} runs (pvid fit --time-histories N or all draws more); every run's "
         "values are in the summary above and in results.json.")
-    sections = [report.Section("Summary", preformatted=_fit_summary_text(summary, runs, document["conditions"],
-                                                                          document.get("comparison")))]
+    if summary_text is None:
+        summary_text = _fit_summary_text(summary, runs, document["conditions"], document.get("comparison"))
+    sections = [report.Section("Summary", preformatted=summary_text)]
     if summary.coefficients is not None:
         table = report.table3_summary({int(summary.model.split(":")[1]): summary.coefficients}, runs.conditions)
         sections.append(report.Section("Table 3-style coefficients", tables=[report.format_table3_html(

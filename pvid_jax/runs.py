@@ -28,7 +28,15 @@ def _samples(values, column: str) -> np.ndarray:
 def _labels(values, what: str) -> tuple:
     if isinstance(values, (str, bytes)):
         raise DataError(f"{what} must be a sequence with one label per run, not the single string {values!r}")
-    return tuple(values)
+    try:
+        return tuple(values)
+    except TypeError:
+        raise DataError(f"{what} must be a sequence with one label per run, got {values!r}") from None
+
+
+def first_sample_at(time: float, dt: float) -> int:
+    """The first sample k with k·dt >= time (s), to within rounding: :meth:`Runs.between`'s bound."""
+    return int(np.ceil(time / dt - 1e-9))
 
 
 @dataclass(frozen=True, eq=False)
@@ -87,6 +95,8 @@ class Runs:
         if self.truth is not None and len(self.truth) != u.shape[0]:
             raise DataError(f"{u.shape[0]} runs but {len(self.truth)} truth records")
         lengths = mask.sum(axis=1)
+        for r in np.flatnonzero(lengths == 0):
+            raise DataError(f"run {names[r]!r}: the mask marks none of its samples real; a run needs samples")
         for r in np.flatnonzero(np.any(mask != (np.arange(mask.shape[1]) < lengths[:, None]), axis=1)):
             raise DataError(f"run {names[r]!r}: the mask must be True on the run's first samples and False after "
                             f"(padding at the end), but sample {int(np.argmin(mask[r]))} is masked out before a "
@@ -98,8 +108,8 @@ class Runs:
                 raise DataError(f"run {names[r]!r}: column {column!r} is {float(values[r, k])!r} at sample {k} "
                                 f"(t = {k * float(self.dt):.6g} s), a real sample; every real sample must be finite")
         if not mask.all():  # padding is not data: the last real value, as stack_runs pads
-            last = (np.arange(mask.shape[0]), np.maximum(lengths - 1, 0))
-            pad = lambda v: None if v is None else np.where(mask, v, np.where(lengths > 0, v[last], 0.0)[:, None])
+            last = (np.arange(mask.shape[0]), lengths - 1)
+            pad = lambda v: None if v is None else np.where(mask, v, v[last][:, None])
             u, y, forcing = pad(u), pad(y), pad(forcing)
         for name, value in (("input", u), ("output", y), ("mask", mask), ("forcing", forcing)):
             object.__setattr__(self, name, value)
@@ -156,14 +166,14 @@ class Runs:
         start = float(start)
         if not (np.isfinite(start) and start >= 0):
             raise DataError(f"the window's start must be a time >= 0 s from each run's first sample; got {start!r}")
-        first = int(np.ceil(start / self.dt - 1e-9))
+        first = first_sample_at(start, self.dt)
         if stop is None:
             ends = self.lengths
         else:
             stop = float(stop)
             if not (np.isfinite(stop) and stop > start):
                 raise DataError(f"the window's stop must be a time after its start ({start:g} s); got {stop!r}")
-            ends = np.full(self.n_runs, int(np.ceil(stop / self.dt - 1e-9)))
+            ends = np.full(self.n_runs, first_sample_at(stop, self.dt))
         for r in range(self.n_runs):
             if ends[r] > self.lengths[r]:
                 raise DataError(f"run {self.names[r]!r} has {self.lengths[r]} samples ({self.lengths[r] * self.dt:.6g} "
@@ -183,24 +193,46 @@ def stack_runs(signals, *, dt, names, conditions, truth=None) -> Runs:
     """Stack runs of possibly unequal length into a padded, masked :class:`Runs`.
 
     ``signals`` is a list of dicts with 1-D arrays under ``"input"``, ``"output"`` and
-    optionally ``"forcing"``. Each run is padded at its end with its last value.
+    optionally ``"forcing"`` (every run's, or none). Within a run they must have one length:
+    nothing is cut to fit or padded as if measured. Each run is padded at its end with its
+    last value, and its mask is False there.
     """
-    lengths = [len(s["input"]) for s in signals]
+    names, conditions = _labels(names, "names"), _labels(conditions, "conditions")
+    signals = list(signals)
+    if not signals:
+        raise DataError("no runs to stack")
+    if len(names) != len(signals):
+        raise DataError(f"{len(signals)} runs but {len(names)} names")
+    has_forcing = [s.get("forcing") is not None for s in signals]
+    if any(has_forcing) and not all(has_forcing):
+        lacking = names[has_forcing.index(False)]
+        raise DataError(f"run {lacking!r} has no forcing while other runs have one: give every run a forcing, or none")
+    columns = ("input", "output") + (("forcing",) if all(has_forcing) else ())
+    runs = []
+    for name, run in zip(names, signals):
+        arrays = {}
+        for column in columns:
+            if run.get(column) is None:
+                raise DataError(f"run {name!r} has no {column}")
+            arrays[column] = np.asarray(run[column])
+            if arrays[column].ndim != 1 or arrays[column].size == 0:
+                raise DataError(f"run {name!r}: {column} must be 1-D with at least one sample; got shape "
+                                f"{arrays[column].shape}")
+        if len({x.size for x in arrays.values()}) > 1:
+            sizes = ", ".join(f"{column} {x.size}" for column, x in arrays.items())
+            raise DataError(f"run {name!r}: its signals differ in length ({sizes} samples); each needs a sample at "
+                            "every time of the run, so none is cut or padded to fit")
+        runs.append(arrays)
+    lengths = [r["input"].size for r in runs]
     n = max(lengths)
-    has_forcing = all(s.get("forcing") is not None for s in signals)
-
-    def pad(x):
-        x = np.asarray(x, dtype=np.float64)
-        return np.concatenate([x, np.full(n - len(x), x[-1])])
-
-    mask = np.array([np.arange(n) < L for L in lengths])
+    pad = lambda x: np.concatenate([x, np.repeat(x[-1:], n - x.size)])  # Runs checks the dtype
     return Runs(
-        input=np.stack([pad(s["input"]) for s in signals]),
-        output=np.stack([pad(s["output"]) for s in signals]),
+        input=np.stack([pad(r["input"]) for r in runs]),
+        output=np.stack([pad(r["output"]) for r in runs]),
         dt=dt,
-        names=tuple(names),
-        conditions=tuple(conditions),
-        mask=mask,
-        forcing=np.stack([pad(s["forcing"]) for s in signals]) if has_forcing else None,
+        names=names,
+        conditions=conditions,
+        mask=np.array([np.arange(n) < length for length in lengths]),
+        forcing=np.stack([pad(r["forcing"]) for r in runs]) if all(has_forcing) else None,
         truth=None if truth is None else tuple(truth),
     )

@@ -703,6 +703,61 @@ def test_statistics_leave_out_runs_that_did_not_converge():
     assert comparison["n"] == [2, 2] and comparison["p"] == pytest.approx(2 / 6)
 
 
+def test_the_report_and_summary_leave_out_runs_that_did_not_converge(tmp_path, monkeypatch, empty_figures):
+    # the report's Bode band of a condition averaged its unconverged run's response too (a band
+    # 18 dB off in a review's case), its caption counted it, and the summary's Fourier line took
+    # the median misfit over every run; the summary named no count of runs left out, no reason
+    from types import SimpleNamespace
+
+    from pvid_jax import cli, report
+
+    conditions = ("3g",) * 3 + ("level",) * 3
+    n = len(conditions)
+    converged = np.array([True, False, True, True, True, False])
+    summary = cli.FitSummary(
+        model="arx:8", method="arx", param_names=["k"], params=np.zeros((n, 1)), stderr=np.zeros((n, 1)),
+        converged=converged, tau=np.zeros(n), wc=np.full(n, 2.0), phase_margin_deg=np.full(n, 40.0),
+        tau_e=np.full(n, 0.3), vaf=np.full(n, 90.0), r2=np.where(converged, 0.9, 0.1), whiteness_p=np.full(n, 0.5),
+        independence_p=np.full(n, 0.5), omega=np.array([1.0, 2.0]), response=np.where(converged, 1.0, 100.0)[:, None]
+        * np.ones(2), prediction=np.zeros((n, 4)), prediction_label="", in_band=np.ones(n, bool),
+        messages=["", "the regression is rank deficient", "", "", "", "the solve gave NaN"])
+    drawn = []
+    monkeypatch.setattr(report, "bode_figure", lambda **keywords: drawn.append(keywords))
+    runs = SimpleNamespace(conditions=conditions, names=tuple(f"r{i}" for i in range(n)), n_runs=n, dt=0.1)
+    written = cli.condition_bode_figures(tmp_path, [summary], runs, points=None, crossover_from=summary,
+                                         prefix="bode", title="loop")
+    for figure in drawn:  # only the converged runs' responses (1.0), and their R² (0.9)
+        np.testing.assert_array_equal(figure["bands"][0].responses, np.ones((2, 2)))
+        assert "mean R² = 0.9000" in figure["note"]
+    assert [caption.split(": ")[1] for _, caption in written] == [
+        "bands are mean ± std over 2 runs (1 that did not converge left out); the dotted line is the crossover model "
+        "with the mean ωc and τe of ARX entry 8 (w′)"] * 2
+    text = cli._fit_summary_text(summary, runs, cli.condition_statistics(summary, conditions), None)
+    assert "r1 did not converge: the regression is rank deficient" in text and "r5 did not converge: the solve" in text
+    assert re.search(r"^3g\s+3\s+1\s+0\s+2", text, re.M)  # n, not converged, no crossover, wc mean
+    points = SimpleNamespace(omega=np.ones((n, 3)))
+    misfit = (np.array([1.0, 50.0, 2.0, 3.0, 4.0, 60.0]), np.array([1.0, 50.0, 2.0, 3.0, 4.0, 60.0]))
+    line = cli._fourier_summary_line(points, misfit, "given", converged)
+    assert "the median over the 4 runs that converged of each run's median |difference|: 2.50 dB, 2.5 deg" in line
+
+
+def test_a_windows_time_histories_are_drawn_at_the_windows_times(campaign_folder, tmp_path, monkeypatch,
+                                                                 empty_figures):
+    # pvid fit --window 5:45 drew its time histories from 0 s: every event 5 s early. The
+    # campaign's files hold time = k/12 s; the window's first sample is k = 61 (5.0833 s)
+    from pvid_jax import report
+
+    times = []
+    monkeypatch.setattr(report, "time_history_figure", lambda t, *a, **k: times.append(t))
+    folder = tmp_path / "one"
+    folder.mkdir()
+    (folder / "3g_01.csv").write_bytes((campaign_folder / "3g_01.csv").read_bytes())
+    result = pvid_in_process("fit", folder, "--input", "e", "--output", "beta", "--model", "arx:8",
+                             "--window", "5.01:45", "--report", tmp_path / "report")
+    assert result.returncode == 0, result.stderr
+    np.testing.assert_allclose(times[0], (61 + np.arange(479)) / 12.0)  # samples 61 .. 539 (t < 45 s)
+
+
 @pytest.fixture
 def empty_figures(monkeypatch):
     """Figures written as empty files: half of a reproduce's time is PNG encoding, and the tests

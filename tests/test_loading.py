@@ -740,6 +740,29 @@ def test_runs_refuse_a_mask_with_a_hole_and_a_non_finite_real_sample():
     assert np.all(runs.input[1, 40:] == u[1, 39])  # padding becomes the last real value, as stack_runs pads
 
 
+def test_stack_runs_neither_cuts_nor_pads_a_run_to_fit_its_own_signals():
+    # an output 10 samples longer than its input was cut to the input's 80; one 40 shorter was
+    # padded and its copies marked real; a forcing given for one run of two was dropped for both;
+    # names="ab" became ('a', 'b')
+    u = np.sin(np.arange(100) * 0.1)
+    one = lambda n_in, n_out, **more: dict(input=u[:n_in], output=2 * u[:n_out], **more)
+    base = dict(dt=0.1, names=("a", "b"), conditions=("", ""))
+    cases = [
+        ([one(80, 90), one(100, 100)], base, r"run 'a': its signals differ in length \(input 80, output 90 samples\)"),
+        ([one(100, 100), one(100, 60)], base, r"run 'b': its signals differ in length \(input 100, output 60"),
+        ([one(100, 100, forcing=u), one(100, 100)], base, "run 'b' has no forcing while other runs have one"),
+        ([one(100, 100), one(100, 100)], dict(base, names="ab"), "names must be a sequence .* not the single string"),
+        ([one(100, 100), one(0, 0)], base, r"run 'b': input must be 1-D with at least one sample; got shape \(0,\)"),
+        ([], dict(base, names=(), conditions=()), "no runs to stack"),
+    ]
+    for signals, keywords, message in cases:
+        with pytest.raises(DataError, match=message):
+            stack_runs(signals, **keywords)
+    runs = stack_runs([one(100, 100, forcing=u), one(60, 60, forcing=u[:60])], **base)
+    assert runs.lengths.tolist() == [100, 60] and runs.forcing is not None
+    np.testing.assert_array_equal(runs.output[1, :60], 2 * u[:60])
+
+
 def test_runs_refuse_what_numpy_would_quietly_convert():
     # each was accepted and read as something else: a string of conditions as one per
     # character, complex samples as their real part, the mask string "False" as True
@@ -755,6 +778,9 @@ def test_runs_refuse_what_numpy_would_quietly_convert():
         (dict(input=u[None], output=2 * u[None]), r"input has shape \(1, 2, 50\); it must be \[runs, samples\]"),
         (dict(dt="0.1"), "dt must be a positive number of seconds, got '0.1'"),
         (dict(input=np.zeros((0, 50)), output=np.zeros((0, 50)), names=(), conditions=()), "no runs or no samples"),
+        (dict(conditions=None), "conditions must be a sequence with one label per run, got None"),  # a TypeError
+        (dict(mask=np.arange(50)[None].repeat(2, 0) < np.array([[50], [0]])),
+         "run 'b': the mask marks none of its samples real"),  # was accepted: a run of 0 samples
     ]
     for change, message in cases:
         with pytest.raises(DataError, match=message):
