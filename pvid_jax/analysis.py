@@ -54,6 +54,29 @@ def _unwrapped_phase(response: np.ndarray, omega: np.ndarray | None = None) -> n
     return phase.reshape(response.shape)
 
 
+def rational_phase(num, den, omega) -> np.ndarray:
+    """Continuous phase (rad) of num(jω)/den(jω) (real coefficients, highest power first) along
+    omega > 0, on the branch that starts from its low-frequency sign: the sum of the root factors'
+    angles, each 0 at ω = 0 (a right-half-plane root's factor taken as r - s, its sign moved into
+    the gain), -π for a negative gain, ±π/2 per root on the imaginary axis. So (-s + 2)/(s² + 3s + 2)
+    starts at 0 deg, not 360 (adding the leading coefficient's angle and the factors' s - r
+    counted π twice)."""
+    omega = np.asarray(omega, float)
+    num, den = (np.trim_zeros(np.asarray(p, float), "f") for p in (num, den))
+    sign = np.sign(num[0] / den[0])
+    phase = np.zeros_like(omega)
+    for roots, direction in ((np.roots(num), 1.0), (np.roots(den), -1.0)):
+        for r in roots:
+            if abs(r.real) < 1e-12 * max(1.0, abs(r)):
+                phase = phase + direction * np.where(omega > r.imag, np.pi / 2, -np.pi / 2)
+            elif r.real < 0:
+                phase = phase + direction * np.arctan2(omega - r.imag, -r.real)
+            else:  # s - r = -(r - s)
+                phase = phase + direction * np.arctan2(-(omega - r.imag), r.real)
+                sign = -sign
+    return phase + (0.0 if sign > 0 else -np.pi)
+
+
 def _check_grid(omega, response):
     """omega ``[freqs]`` (>= 2), positive, strictly ascending, matching response ``[..., freqs]``."""
     omega = np.asarray(omega, dtype=np.float64)

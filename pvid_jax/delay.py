@@ -70,6 +70,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from pvid_jax._numerics import whole_number
 from pvid_jax._linalg import block_length, blocked_recurrence, by_doubling, expm, expm_forward, matrix_power
 
 __all__ = [
@@ -232,6 +233,8 @@ def discretize(A, B, C, D, tau, *, dt: float, method: str = "cubic", forward_onl
     if method not in _HOLDS:
         raise ValueError(f"Unknown delay method {method!r}; it must be one of {list(_HOLDS)}")
     try:
+        if isinstance(dt, (str, bytes, bool, np.bool_)):  # float() would parse "0.1", read True as 1 s
+            raise TypeError
         dt = float(dt)
     except TypeError as error:
         raise TypeError(f"dt must be a static Python float (s); got {type(dt).__name__}") from error
@@ -362,6 +365,9 @@ def forced_response(disc: DelayedDiscrete, u, *, propagation: str = "scan", free
     u = _one_run(u, disc, "forced_response")
     sequence = _delayed_sequence(disc, u)
     n_samples = u.shape[0]
+    if free is not None and free.shape[0] < (block_length(n_samples) if propagation == "blocked" else n_samples):
+        raise ValueError(f"free has {free.shape[0]} rows, fewer than the {n_samples} samples of u: give "
+                         f"free_response(disc, {n_samples})")
     if propagation == "blocked":
         head = _head(disc, n_samples) if free is None else free[:block_length(n_samples)]
         return blocked_recurrence(disc.Phi, head, sequence, disc.Gamma, direct=disc.D_taps)
@@ -407,6 +413,8 @@ def free_response(disc: DelayedDiscrete, n_samples: int):
     (which concatenates ~log2(N) ever larger pieces).
     """
     _need_float64(disc.Phi.dtype, "free_response")
+    if not whole_number(n_samples, 1):
+        raise ValueError(f"n_samples must be a whole number >= 1; got {n_samples!r}")
     return _free_response(disc, int(n_samples))
 
 

@@ -25,7 +25,7 @@ import optimistix as optx
 from pvid_jax import _noise, _uncertainty
 from pvid_jax._linalg import cholesky_factor, cholesky_solve, factored_solve
 from pvid_jax._numerics import finite_real, float64, on_padded_rows, padded_rows, padded_size, whole_number
-from pvid_jax.analysis import first_crossing
+from pvid_jax.analysis import first_crossing, rational_phase
 from pvid_jax.delay import DelayedDiscrete, discretize, forced_response, free_response, pade_coefficients, simulate
 from pvid_jax.models import Model, _forward, get_model
 from pvid_jax.runs import DataError, Runs
@@ -1128,31 +1128,9 @@ def _plant_response(plant, omega):
 
 
 def _plant_phase(plant, omega):
-    """Continuous phase (rad) of the plant along omega > 0, on the branch that starts from its
-    low-frequency sign: the sum of root-factor angles, each zero at omega = 0 (a right-half-plane
-    root's factor taken as r - s, its sign moved into the gain), plus -pi for a negative gain
-    and ±pi/2 per root at the origin. So (-s + 2)/(s² + 3s + 2) starts at 0, not at 360 deg."""
+    """Continuous phase (rad) of the plant along omega > 0 (:func:`~pvid_jax.analysis.rational_phase`)."""
     omega = np.asarray(omega, float)
-    if plant is None:
-        return np.zeros_like(omega)
-    num, den = (np.trim_zeros(np.asarray(p, float), "f") for p in plant)
-    sign = np.sign(num[0] / den[0])
-
-    def angles(roots):
-        nonlocal sign
-        total = np.zeros_like(omega)
-        for r in roots:
-            if abs(r.real) < 1e-12 * max(1.0, abs(r)):
-                total += np.where(omega > r.imag, np.pi / 2, -np.pi / 2)
-            elif r.real < 0:
-                total += np.arctan2(omega - r.imag, -r.real)
-            else:  # s - r = -(r - s)
-                total += np.arctan2(-(omega - r.imag), r.real)
-                sign = -sign
-        return total
-
-    phase = angles(np.roots(num)) - angles(np.roots(den))
-    return phase + (0.0 if sign > 0 else -np.pi)
+    return np.zeros_like(omega) if plant is None else rational_phase(*plant, omega)
 
 
 def _band_weights(runs: Runs, grid):

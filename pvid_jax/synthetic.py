@@ -33,6 +33,8 @@ from __future__ import annotations
 import numpy as np
 from scipy import fft, interpolate, optimize, signal
 
+from pvid_jax._numerics import finite_real, whole_number
+from pvid_jax.analysis import rational_phase
 from pvid_jax.runs import Runs, stack_runs
 
 DT = 1.0 / 12.0
@@ -111,26 +113,12 @@ def _rational_response(num, den, omega):
     return np.polyval(num, s) / np.polyval(den, s)
 
 
-def _unwrapped_phase(num, den, omega):
-    """Phase (rad) of a rational H(j omega), continuous in omega > 0.
-
-    Summing the arguments of the root factors (j omega - root) avoids any 2 pi ambiguity as
-    long as no root sits on the positive imaginary axis.
-    """
-    s = 1j * np.asarray(omega, dtype=float)
-    phase = np.angle(num[np.flatnonzero(num)[0]] / den[np.flatnonzero(den)[0]]) + 0.0 * s.imag
-    for z in np.roots(np.trim_zeros(num, "f")):
-        phase = phase + np.angle(s - z)
-    for p in np.roots(np.trim_zeros(den, "f")):
-        phase = phase - np.angle(s - p)
-    return phase
-
-
 def loop_crossover(pilot, plant, tau):
     """Crossover of L = Yp Yc e^{-tau s}: dict(wc rad/s, phase_margin_deg deg, tau_e s).
 
-    wc is the lowest root of |L(j omega)| = 1 (scipy.optimize.brentq on log|L|, bracketed on a
-    log grid from 1e-3 to 1e3 rad/s); PM = 180 deg + phase of L at wc; tau_e = (90 deg - PM)
+    wc is the first frequency where |L(j omega)| falls through 1 (scipy.optimize.brentq on
+    log|L|, bracketed on a log grid from 1e-3 to 1e3 rad/s; a rise through 1 below it is not a
+    crossover); PM = 180 deg + phase of L at wc (:func:`~pvid_jax.analysis.rational_phase`); tau_e = (90 deg - PM)
     (pi/180) / wc, the delay of the crossover model wc/s e^{-tau_e s} with the same phase.
     """
     num = np.polymul(pilot[0], plant[0])
@@ -143,7 +131,7 @@ def loop_crossover(pilot, plant, tau):
         raise ValueError("|Yp Yc| never crosses 1 between 1e-3 and 1e3 rad/s")
     i = crossing[0]
     wc = optimize.brentq(log_gain, grid[i], grid[i + 1], xtol=1e-14, rtol=1e-14)
-    phase = _unwrapped_phase(num, den, wc) - wc * tau
+    phase = rational_phase(num, den, wc) - wc * tau
     pm = 180.0 + np.degrees(phase)
     return {"wc": float(wc), "phase_margin_deg": float(pm), "tau_e": float(np.radians(90.0 - pm) / wc)}
 
@@ -276,13 +264,20 @@ def _table2_forcing(rng, *, rms=1.0):
     return frequencies, amplitudes, phases
 
 
-def _check_grid(dt, fine, delay):
-    """Fine step h (s) and the delay in whole fine samples; errors say what is allowed."""
-    if not (np.isfinite(dt) and dt > 0):
+def _check_grid(dt, fine, delay, top):
+    """Fine step h (s) and the delay in whole fine samples (None: no delay to place); the
+    forcing's highest frequency ``top`` (rad/s) must lie below the Nyquist frequency pi/dt, or
+    the samples alias it. Errors say what is allowed."""
+    if not (finite_real(dt) and dt > 0):
         raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
-    if int(fine) != fine or fine < 1:
+    if not whole_number(fine, 1):
         raise ValueError(f"fine must be a positive whole number of fine steps per sample, got {fine!r}")
+    if top >= np.pi / dt:
+        raise ValueError(f"dt = {dt} s puts the Nyquist frequency ({np.pi / dt:.4g} rad/s) below the forcing's highest "
+                         f"sine ({top:.4g} rad/s), which the samples would alias; choose dt < {np.pi / top:.4g} s")
     h = dt / fine
+    if delay is None:
+        return h, None
     samples = delay / h
     if abs(samples - round(samples)) > 1e-9 * max(1.0, samples) or round(samples) < 1:
         raise ValueError(
@@ -332,7 +327,7 @@ def seed_loop(*, noise="none", n_runs=1, seed=0, output="vehicle", dt=DT, fine=5
     if output not in _OUTPUTS:
         raise ValueError(f"output must be one of {_OUTPUTS}, got {output!r}")
     tau = SEED_PILOT["tau"]
-    h, delay_samples = _check_grid(dt, fine, tau)
+    h, delay_samples = _check_grid(dt, fine, tau, 2 * np.pi * TABLE2_CYCLES.max() / RUN_LENGTH)
     n_samples = int(round(RUN_LENGTH / dt))
     period = int(round(RUN_LENGTH / h))  # the forcing's period in fine steps
     if abs(period * h - RUN_LENGTH) > 1e-9:
@@ -470,7 +465,8 @@ def campaign(*, seed=0, n_3g=33, n_level=10, remnant=True, gusts=True, drift=Tru
     ``drift`` = False switch each off; every random draw is made regardless, so the other
     parts of each run stay the same. Run i depends only on ``seed`` and its condition index.
 
-    The default remnant is heavy (about half the error's variance; ARX entry 8's crossover
+    The default remnant is heavy (a third of the error's variance, median over the 43 runs:
+    0.37 in 3g, 0.14 level; remnant and gusts together 0.44; ARX entry 8's crossover
     error has a median of 11 %). ``noise_scale`` multiplies both rms levels and nothing else:
     at 0.1 (:data:`LIGHT_NOISE`) ARX entry 8 is at about 2 % median, 4 % p90.
 
@@ -491,7 +487,12 @@ def campaign(*, seed=0, n_3g=33, n_level=10, remnant=True, gusts=True, drift=Tru
         raise ValueError(f"output must be one of {_OUTPUTS}, got {output!r}")
     if not noise_scale >= 0:
         raise ValueError(f"noise_scale must be >= 0, got {noise_scale!r}")
-    h, _ = _check_grid(dt, fine, dt / fine)
+    for name, count in (("n_3g", n_3g), ("n_level", n_level)):
+        if not whole_number(count, 0):
+            raise ValueError(f"{name} must be a whole number of runs >= 0, got {count!r}")
+    if n_3g + n_level == 0:
+        raise ValueError("n_3g + n_level must be at least one run")
+    h, _ = _check_grid(dt, fine, None, FLIGHT_FREQUENCIES.max() * (1 + 3 * DRIFT_FREQUENCY_RMS))  # 3 sigma of drift
     n_samples = int(round(duration / dt))
     warm = int(round(CAMPAIGN_WARM_UP / h))
     n_fine = warm + fine * (n_samples - 1) + 1

@@ -323,6 +323,15 @@ def test_configuration_errors_name_the_value():
             delay.simulate(disc, np.ones(10), np.zeros(3), propagation="fft")
         with pytest.raises(ValueError, match="at least one sample"):  # a gather-size TypeError before
             delay.simulate(disc, np.ones(0), np.zeros(3))
+        # these gave ZeroDivisionError, 2 rows for 2.7, or (fft) a silently wrong output
+        for count in (0, -3, 2.7):
+            with pytest.raises(ValueError, match="n_samples must be a whole number >= 1"):
+                delay.free_response(disc, count)
+        with pytest.raises(ValueError, match="free has 10 rows, fewer than the 50 samples of u"):
+            delay.forced_response(disc, np.ones(50), propagation="fft", free=delay.free_response(disc, 10))
+    for dt in ("0.1", True):  # parsed as 0.1 s and run as 1 s
+        with pytest.raises(TypeError, match="dt must be a static Python float"):
+            delay.discretize(A, B, C, D, 0.1, dt=dt, method="cubic")
 
 
 @pytest.mark.parametrize("method", ["zoh", "foh", "cubic"])

@@ -284,6 +284,12 @@ def test_seed_loop_rejects_bad_arguments():
         synthetic.seed_loop(dt=-0.1)
     with pytest.raises(ValueError, match="fine"):
         synthetic.seed_loop(fine=2.5)
+    # these were accepted (aliased data) or escaped as TypeErrors from the arithmetic
+    with pytest.raises(ValueError, match=r"Nyquist frequency \(15.71 rad/s\) below the forcing's highest sine "
+                                         r"\(15.95 rad/s\)"):  # 2 pi 217 / 85.485 s, Table 2's top sine
+        synthetic.seed_loop(dt=0.2, fine=40)
+    with pytest.raises(ValueError, match="dt must be a positive number of seconds, got None"):
+        synthetic.seed_loop(dt=None)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -441,6 +447,22 @@ def test_campaign_rejects_bad_arguments():
         synthetic.campaign(n_3g=1, n_level=0, noise_scale=-1.0)
     with pytest.raises(ValueError, match="dt"):
         synthetic.campaign(n_3g=1, n_level=0, dt=0.0)
+    cases = [(dict(dt=0.5, fine=5), r"Nyquist frequency \(6.283 rad/s\) below the forcing's highest sine"),
+             (dict(fine=0), "fine must be a positive whole number"), (dict(dt="0.1"), "dt must be a positive number"),
+             (dict(n_3g=-1), "n_3g must be a whole number of runs >= 0, got -1"),
+             (dict(n_3g=0), "at least one run")]
+    for change, message in cases:
+        with pytest.raises(ValueError, match=message):
+            synthetic.campaign(**{"n_3g": 1, "n_level": 0, **change})
+
+
+def test_loop_crossover_with_a_right_half_plane_zero():
+    # L = 2 (1 - 0.1 s)/s: wc = 2/sqrt(1 - 0.04) and PM = 90 - atan(0.1 wc) deg in closed form
+    # (it was 438.46 deg: the zero's factor and the negative leading coefficient each counted pi)
+    got = synthetic.loop_crossover(((-0.2, 2.0), (1.0,)), synthetic.INTEGRATOR, 0.0)
+    wc = 2.0 / np.sqrt(0.96)
+    assert got["wc"] == pytest.approx(wc, rel=1e-12)
+    assert got["phase_margin_deg"] == pytest.approx(90.0 - np.degrees(np.arctan(0.1 * wc)), abs=1e-9)
 
 
 def test_recorded_samples_do_not_keep_the_fine_grid_alive():
