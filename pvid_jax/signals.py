@@ -153,7 +153,8 @@ def sum_of_sines(
             With neither, Table 2's cycles are used.
         frequencies: rad/s; each must complete a whole number of cycles in ``duration``
             (to 1e-6 relative).
-        amplitudes: ``"table2"`` (Table 2's relative amplitudes; needs 11 sines), an array
+        amplitudes: ``"table2"`` (Table 2's relative amplitudes, the largest on the lowest of the
+            11 sines, in ascending frequency as Table 2 lists them), an array
             (one per sine, in the order given), ``("first-order", bandwidth)`` for
             F(s) = 1/(s/bandwidth + 1), or ``("second-order", bandwidth, zeta)`` for
             F(s) = bandwidth^2/(s^2 + 2 zeta bandwidth s + bandwidth^2), bandwidth in rad/s.
@@ -259,7 +260,7 @@ def _amplitudes(amplitudes, omega, order) -> np.ndarray:
             )
         if n != len(TABLE2):
             raise ValueError(f"amplitudes='table2' needs {len(TABLE2)} sines, got {n}")
-        return TABLE2[:, 2][order].copy()
+        return TABLE2[:, 2].copy()  # by ascending frequency, as Table 2 lists them, whatever the given order
     if isinstance(amplitudes, tuple) and amplitudes and isinstance(amplitudes[0], str):
         return _filter_shape(amplitudes, omega)
     amps = np.atleast_1d(np.asarray(amplitudes, dtype=np.float64))

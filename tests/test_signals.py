@@ -47,6 +47,11 @@ def test_default_design_is_table2_over_the_run_length():
     t = np.linspace(0.0, 10.0, 101)
     np.testing.assert_allclose(sines(t + 85.485), sines(t), atol=1e-10)
     assert sines.sample(DT).shape == (1026,)  # round(85.485 * 12) samples
+    # Table 2's cycles given in another order: each sine keeps its printed amplitude (the 2-cycle
+    # sine got 0.00359, the 217-cycle sine's, when they came in reverse)
+    reverse = sum_of_sines(TABLE2_RUN_LENGTH, DT, cycles=TABLE2[::-1, 1].astype(int))
+    np.testing.assert_array_equal(reverse.cycles, TABLE2[:, 1])
+    np.testing.assert_array_equal(reverse.amplitudes, TABLE2[:, 2])
 
 
 def test_non_whole_cycles_raise_naming_the_frequency():
