@@ -36,7 +36,9 @@ def float64() -> Iterator[None]:
 
 def finite_real(value) -> bool:
     """Whether value is a finite real scalar (a Python or NumPy number, not a bool or a string):
-    the test of the tolerances and times given as numbers."""
+    the test of the tolerances and times given as numbers; a 0-d array is read as its value."""
+    if isinstance(value, np.ndarray) and value.ndim == 0:
+        value = value.item()
     return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
 
 

@@ -67,7 +67,7 @@ def rational_phase(num, den, omega) -> np.ndarray:
     phase = np.zeros_like(omega)
     for roots, direction in ((np.roots(num), 1.0), (np.roots(den), -1.0)):
         for r in roots:
-            if abs(r.real) < 1e-12 * max(1.0, abs(r)):
+            if abs(r.real) < 1e-7 * max(1.0, abs(r)):  # on the axis (np.roots splits a repeated root ~1e-8)
                 phase = phase + direction * np.where(omega > r.imag, np.pi / 2, -np.pi / 2)
             elif r.real < 0:
                 phase = phase + direction * np.arctan2(omega - r.imag, -r.real)
@@ -342,11 +342,14 @@ def compare_conditions(values, conditions: Sequence[str], *, pair: tuple[str, st
     total = na + nb
     tied = np.unique(pooled, return_counts=True)[1]
     method = "exact" if min(na, nb) <= EXACT_RANK_SUM_MAX and np.all(tied == 1) else "asymptotic"
-    p = scipy.stats.mannwhitneyu(groups[0], groups[1], alternative="two-sided", use_continuity=False,
-                                 method=method).pvalue
     rank_sum = scipy.stats.rankdata(pooled)[:na].sum()
     spread = na * nb / 12.0 * (total + 1 - np.sum(tied**3 - tied) / max(total * (total - 1), 1))
-    statistic = (rank_sum - na * (total + 1) / 2.0) / np.sqrt(spread) if spread > 0 else np.nan
+    if spread <= 0:  # every value tied: every arrangement has this rank sum
+        statistic, p = 0.0, 1.0
+    else:
+        statistic = (rank_sum - na * (total + 1) / 2.0) / np.sqrt(spread)
+        p = scipy.stats.mannwhitneyu(groups[0], groups[1], alternative="two-sided", use_continuity=False,
+                                     method=method).pvalue
     return dict(
         test="wilcoxon-rank-sum",
         conditions=tuple(pair),

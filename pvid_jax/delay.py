@@ -365,7 +365,8 @@ def forced_response(disc: DelayedDiscrete, u, *, propagation: str = "scan", free
     u = _one_run(u, disc, "forced_response")
     sequence = _delayed_sequence(disc, u)
     n_samples = u.shape[0]
-    if free is not None and free.shape[0] < (block_length(n_samples) if propagation == "blocked" else n_samples):
+    needed = min(block_length(n_samples), n_samples) if propagation == "blocked" else n_samples
+    if free is not None and free.shape[0] < needed:
         raise ValueError(f"free has {free.shape[0]} rows, fewer than the {n_samples} samples of u: give "
                          f"free_response(disc, {n_samples})")
     if propagation == "blocked":

@@ -366,7 +366,8 @@ def _select_folder(folder: Path) -> _Selection:
 def _select_glob(pattern: str) -> _Selection:
     matched = sorted(Path(m) for m in globlib.glob(os.path.expanduser(pattern), recursive=True))
     readable = EXPLICIT_TABLE_SUFFIXES + (".npz", ".mat")  # a pattern names its files, as a list does
-    files = [m for m in matched if m.is_file() and m.suffix.lower() in readable and not _is_manifest_name(m)]
+    files = [m for m in matched if m.is_file() and m.suffix.lower() in readable and not _is_manifest_name(m)
+             and not (m.suffix.lower() in (".txt", ".dat") and _is_note(m))]
     refused = [(m, _spreadsheet_reason(m)) for m in matched if m.is_file() and m.suffix.lower() in SPREADSHEET_SUFFIXES]
     refused += [(m, _compressed_reason(m)) for m in matched if m.is_file() and m.suffix.lower() in COMPRESSED_SUFFIXES]
     manifests = [m for m in matched if m.is_file() and _is_manifest_name(m)]
@@ -429,13 +430,18 @@ def _compressed_reason(p: Path) -> str:
     return f"compressed files ({p.suffix}) are not read; decompress it"
 
 
+def _is_note(p: Path) -> bool:
+    """A text file that holds no run (README.txt, LICENSE.txt): never read as one."""
+    return p.stem.lower().startswith(("readme", "license", "licence"))
+
+
 def _unread_reason(p: Path, folder: Path) -> str | None:
     """Why a file in a folder that may hold a run is not read (a folder reads only
     DATA_SUFFIXES): so that it is reported, never dropped. None for a file that is no run's."""
     suffix = p.suffix.lower()
     if suffix in COMPRESSED_SUFFIXES:
         return _compressed_reason(p)
-    if suffix in (".txt", ".dat") and not p.stem.lower().startswith(("readme", "license")):
+    if suffix in (".txt", ".dat") and not _is_note(p):
         return (f"a folder's {suffix} files are not read (only .csv, .tsv, .npz and .mat); to read them give a "
                 f"glob ('{folder.as_posix()}/*{suffix}') or the files, or rename them .csv")
     return None

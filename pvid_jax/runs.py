@@ -88,6 +88,7 @@ class Runs:
                 raise DataError(f"forcing has shape {forcing.shape}, expected {u.shape}")
         if not (finite_real(self.dt) and self.dt > 0):
             raise DataError(f"dt must be a positive number of seconds, got {self.dt!r}")
+        object.__setattr__(self, "dt", float(self.dt))
         names = _labels(self.names, "names")
         conditions = _labels(self.conditions, "conditions")
         if len(names) != u.shape[0] or len(conditions) != u.shape[0]:
@@ -215,6 +216,11 @@ def stack_runs(signals, *, dt, names, conditions, truth=None) -> Runs:
             if run.get(column) is None:
                 raise DataError(f"run {name!r} has no {column}")
             arrays[column] = np.asarray(run[column])
+            if arrays[column].dtype == object:  # numbers held as Python objects
+                try:
+                    arrays[column] = arrays[column].astype(np.float64)
+                except (TypeError, ValueError):
+                    raise DataError(f"run {name!r}: {column} must hold numbers") from None
             if arrays[column].ndim != 1 or arrays[column].size == 0:
                 raise DataError(f"run {name!r}: {column} must be 1-D with at least one sample; got shape "
                                 f"{arrays[column].shape}")

@@ -217,6 +217,10 @@ def test_compare_conditions_is_exact_for_small_groups_and_corrects_for_ties():
     z = (w - 10 * 19 / 2) / np.sqrt(10 * 8 / 12 * (19 - np.sum(counts**3 - counts) / (18 * 17)))
     assert result["statistic"] == pytest.approx(z, rel=1e-12) and 2 * scipy.stats.norm.sf(abs(z)) == pytest.approx(
         result["p"], rel=1e-12)
+    # every value tied: every arrangement has the same rank sum, so p = 1 (the tie-corrected
+    # variance is 0; this gave NaN)
+    result = compare_conditions([1.0] * 6, ["a"] * 3 + ["b"] * 3)
+    assert result["p"] == 1.0 and result["statistic"] == 0.0
     # labels compared as text, the pair too (pair=(1, 0) said "condition 1 not found; the labels are ['0', '1']")
     result = compare_conditions([1.0, 1.1, 1.2, 2.0, 2.1, 2.2], [0, 0, 0, 1, 1, 1], pair=(1, 0))
     assert result["conditions"] == ("1", "0") and result["mean"] == pytest.approx((2.1, 1.1))

@@ -329,6 +329,9 @@ def test_configuration_errors_name_the_value():
                 delay.free_response(disc, count)
         with pytest.raises(ValueError, match="free has 10 rows, fewer than the 50 samples of u"):
             delay.forced_response(disc, np.ones(50), propagation="fft", free=delay.free_response(disc, 10))
+        u = np.sin(np.arange(10.0))  # a record shorter than one block: its own free response is enough
+        np.testing.assert_allclose(delay.forced_response(disc, u, propagation="blocked", free=delay.free_response(disc, 10)),
+                                   delay.forced_response(disc, u, propagation="scan"), atol=1e-12)
     for dt in ("0.1", True):  # parsed as 0.1 s and run as 1 s
         with pytest.raises(TypeError, match="dt must be a static Python float"):
             delay.discretize(A, B, C, D, 0.1, dt=dt, method="cubic")

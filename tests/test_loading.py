@@ -629,6 +629,8 @@ def test_a_folders_text_and_compressed_files_are_reported_not_dropped(tmp_path):
         ("d.csv.gz", "compressed files (.gz) are not read")]
     runs = load_one(str(tmp_path / "[abc].*"))  # a glob names its files: .txt and .dat are read
     assert runs.names == ("a.csv", "b.txt", "c.dat")
+    (tmp_path / "d.csv.gz").unlink()
+    assert load_one(str(tmp_path / "*")).names == ("a.csv", "b.txt", "c.dat")  # but never README.txt
     for i in range(3):
         np.testing.assert_array_equal(runs.output[i], signals["u"])
 
@@ -758,8 +760,8 @@ def test_stack_runs_neither_cuts_nor_pads_a_run_to_fit_its_own_signals():
     for signals, keywords, message in cases:
         with pytest.raises(DataError, match=message):
             stack_runs(signals, **keywords)
-    runs = stack_runs([one(100, 100, forcing=u), one(60, 60, forcing=u[:60])], **base)
-    assert runs.lengths.tolist() == [100, 60] and runs.forcing is not None
+    runs = stack_runs([one(100, 100, forcing=u), one(60, 60, forcing=u[:60].astype(object))], **base)
+    assert runs.lengths.tolist() == [100, 60] and runs.forcing is not None  # numbers held as objects too
     np.testing.assert_array_equal(runs.output[1, :60], 2 * u[:60])
 
 

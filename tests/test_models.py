@@ -160,6 +160,15 @@ def test_phase_is_the_unwrapped_continuous_phase(label, model, p, reference, tau
     np.testing.assert_allclose(shuffled, expected[::-350], atol=1e-9)
 
 
+def test_rational_phase_of_repeated_roots_on_the_imaginary_axis():
+    # 1/(s² + 1)²: -360 deg above 1 rad/s, as a double undamped pair (np.roots splits the pair
+    # by 6e-12 in real part, and one half counted as right-half-plane gave 0 deg)
+    from pvid_jax.analysis import rational_phase
+
+    phase = rational_phase([1.0], np.polymul([1.0, 0.0, 1.0], [1.0, 0.0, 1.0]), np.array([0.5, 2.0]))
+    np.testing.assert_allclose(np.degrees(phase), [0.0, -360.0], atol=1e-9)
+
+
 @pytest.mark.parametrize("plant", [((-1.0, 2.0), (1.0, 3.0, 2.0)), ((1.0, -2.0), (-1.0, -3.0, -2.0)),
                                    ((1.0, -1.0, 4.0), (1.0, 2.0, 3.0))])
 def test_crossover_with_a_non_minimum_phase_plant_is_on_the_branch_from_low_frequency(plant):
