@@ -14,6 +14,7 @@ All functions here are NumPy/SciPy; batches are leading axes (or Python loops).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -294,14 +295,19 @@ EXACT_RANK_SUM_MAX = 8
 """Largest group for which :func:`compare_conditions` computes the exact p (no ties): scipy's
 own rule (mannwhitneyu, method="auto")."""
 
+PERMUTATIONS_MAX = 100_000
+"""With ties, :func:`compare_conditions` enumerates every split of the pooled values when there
+are at most this many (C(N, na)), instead of the normal approximation."""
+
 
 def compare_conditions(values, conditions: Sequence[str], *, pair: tuple[str, str] | None = None) -> dict:
     """Wilcoxon rank-sum (Mann-Whitney) test between two conditions, two-sided.
 
     The p-value is exact (scipy.stats.mannwhitneyu, ``method="exact"``) when a condition has at
-    most :data:`EXACT_RANK_SUM_MAX` values and no value is tied, else the normal approximation
-    with the tie correction and no continuity correction (for untied values,
-    scipy.stats.ranksums' p). The normal approximation alone overstates small groups'
+    most :data:`EXACT_RANK_SUM_MAX` values and no value is tied; with ties, exact by enumerating
+    every split of the pooled values where there are at most :data:`PERMUTATIONS_MAX`
+    (``"permutation"``); else the normal approximation with the tie correction and no continuity
+    correction (for untied values, scipy.stats.ranksums' p). The normal approximation alone overstates small groups'
     significance: 3 against 3 fully separated gives p = 0.05, where no arrangement of 6 ranks
     can go below the exact 2/C(6,3) = 0.1.
 
@@ -314,7 +320,7 @@ def compare_conditions(values, conditions: Sequence[str], *, pair: tuple[str, st
 
     Returns:
         dict(test="wilcoxon-rank-sum", conditions=(a, b), statistic (the normal z of the
-        rank sum of a, tie-corrected), p, method ("exact" or "asymptotic"), rank_sum (of a),
+        rank sum of a, tie-corrected), p, method ("exact", "permutation" or "asymptotic"), rank_sum (of a),
         n=(na, nb), mean=(..), median=(..), dropped). Labels are compared as text
         (``str``), ``pair`` too.
     """
@@ -341,7 +347,12 @@ def compare_conditions(values, conditions: Sequence[str], *, pair: tuple[str, st
     na, nb = groups[0].size, groups[1].size
     total = na + nb
     tied = np.unique(pooled, return_counts=True)[1]
-    method = "exact" if min(na, nb) <= EXACT_RANK_SUM_MAX and np.all(tied == 1) else "asymptotic"
+    if min(na, nb) <= EXACT_RANK_SUM_MAX and np.all(tied == 1):
+        method, how = "exact", "exact"
+    elif math.comb(total, na) <= PERMUTATIONS_MAX:  # ties: every split of the pooled values
+        method, how = "permutation", scipy.stats.PermutationMethod(n_resamples=np.inf)
+    else:
+        method, how = "asymptotic", "asymptotic"
     rank_sum = scipy.stats.rankdata(pooled)[:na].sum()
     spread = na * nb / 12.0 * (total + 1 - np.sum(tied**3 - tied) / max(total * (total - 1), 1))
     if spread <= 0:  # every value tied: every arrangement has this rank sum
@@ -349,7 +360,7 @@ def compare_conditions(values, conditions: Sequence[str], *, pair: tuple[str, st
     else:
         statistic = (rank_sum - na * (total + 1) / 2.0) / np.sqrt(spread)
         p = scipy.stats.mannwhitneyu(groups[0], groups[1], alternative="two-sided", use_continuity=False,
-                                     method=method).pvalue
+                                     method=how).pvalue
     return dict(
         test="wilcoxon-rank-sum",
         conditions=tuple(pair),

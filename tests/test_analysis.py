@@ -1,5 +1,7 @@
 """Crossover, crossover-model fit, rho^2 and Wilcoxon against exact cases and scipy / python-control."""
 
+import itertools
+
 import control
 import numpy as np
 import pytest
@@ -205,16 +207,26 @@ def test_compare_conditions_is_exact_for_small_groups_and_corrects_for_ties():
     # the normal approximation (scipy.stats.ranksums) gave 0.0495
     result = compare_conditions([1.0, 1.1, 1.2, 2.0, 2.1, 2.2], ["a"] * 3 + ["b"] * 3)
     assert result["method"] == "exact" and result["p"] == pytest.approx(2 / 20, rel=1e-12)
-    # tied values: the normal approximation with the tie correction (ranksums has none: 0.0209)
-    a = np.array([1.7, 1.7, 1.7, 1.8, 1.8, 1.6, 1.7, 1.8, 1.7, 1.6])
-    b = np.array([1.6, 1.6, 1.7, 1.6, 1.5, 1.6, 1.7, 1.6])
-    result = compare_conditions(np.r_[a, b], ["a"] * 10 + ["b"] * 8)
+    # small tied groups: every split of the pooled values, counted here by hand (the normal
+    # approximation gave 0.105 for [1, 2, 2] against [2, 3, 4]; the exact p is 6 of 20 splits)
+    pooled = np.array([1.0, 2.0, 2.0, 2.0, 3.0, 4.0])
+    ranks = scipy.stats.rankdata(pooled)
+    sums = np.array([ranks[list(split)].sum() for split in itertools.combinations(range(6), 3)])
+    observed = ranks[:3].sum()
+    by_hand = np.mean(np.abs(sums - sums.mean()) >= abs(observed - sums.mean()) - 1e-12)
+    result = compare_conditions(pooled, ["a"] * 3 + ["b"] * 3)
+    assert result["method"] == "permutation" and by_hand == pytest.approx(0.3) and result["p"] == pytest.approx(by_hand)
+    # tied values in groups too large to enumerate: the normal approximation with the tie
+    # correction (ranksums has none)
+    rng = np.random.default_rng(4)
+    a, b = np.round(rng.normal(1.7, 0.1, 30), 1), np.round(rng.normal(1.6, 0.1, 25), 1)
+    result = compare_conditions(np.r_[a, b], ["a"] * 30 + ["b"] * 25)
     oracle = scipy.stats.mannwhitneyu(a, b, use_continuity=False, method="asymptotic")
     assert result["method"] == "asymptotic" and result["p"] == pytest.approx(oracle.pvalue, rel=1e-12)
     # z by hand: (W - na (N + 1)/2) / sqrt(na nb / 12 (N + 1 - sum(t^3 - t) / (N (N - 1))))
     _, counts = np.unique(np.r_[a, b], return_counts=True)
-    w = scipy.stats.rankdata(np.r_[a, b])[:10].sum()
-    z = (w - 10 * 19 / 2) / np.sqrt(10 * 8 / 12 * (19 - np.sum(counts**3 - counts) / (18 * 17)))
+    w = scipy.stats.rankdata(np.r_[a, b])[:30].sum()
+    z = (w - 30 * 56 / 2) / np.sqrt(30 * 25 / 12 * (56 - np.sum(counts**3 - counts) / (55 * 54)))
     assert result["statistic"] == pytest.approx(z, rel=1e-12) and 2 * scipy.stats.norm.sf(abs(z)) == pytest.approx(
         result["p"], rel=1e-12)
     # every value tied: every arrangement has the same rank sum, so p = 1 (the tie-corrected
