@@ -37,7 +37,7 @@ def float64() -> Iterator[None]:
 def finite_real(value) -> bool:
     """Whether value is a finite real scalar (a Python or NumPy number, not a bool or a string):
     the test of the tolerances and times given as numbers; a 0-d array is read as its value."""
-    if isinstance(value, np.ndarray) and value.ndim == 0:
+    if np.ndim(value) == 0 and hasattr(value, "item"):  # NumPy and JAX scalars and 0-d arrays
         value = value.item()
     return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
 
@@ -53,14 +53,11 @@ def whole_number(value, least: int | None = None) -> bool:
     return value == int(value) and (least is None or value >= least)
 
 
-def check_dt(dt) -> None:
-    """Refuse a sample time that is not a finite real scalar > 0 (s)."""
-    try:
-        ok = np.ndim(dt) == 0 and np.isrealobj(dt) and bool(np.isfinite(dt) and dt > 0)
-    except TypeError:  # None, a string
-        ok = False
-    if not ok:
-        raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+def check_dt(dt, error: type[Exception] = ValueError) -> None:
+    """Refuse (raising ``error``) a sample time that is not a finite real scalar > 0 (s): the one
+    test of every dt argument (a string or a bool is no time)."""
+    if not (finite_real(dt) and dt > 0):
+        raise error(f"dt must be a positive number of seconds, got {dt!r}")
 
 
 def padded_size(n: int) -> int:

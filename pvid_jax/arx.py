@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pvid_jax._numerics import float64, on_padded_rows, whole_number
+from pvid_jax._numerics import check_dt, float64, on_padded_rows, whole_number
 from pvid_jax._uncertainty import information_criteria, profiled_log_likelihood
 from pvid_jax.runs import DataError, Runs
 from pvid_jax.sampled import table1, w_prime
@@ -118,8 +118,7 @@ def arx_model(a, b, *, dt: float, bias: float = 0.0) -> ArxModel:
     b = np.atleast_1d(np.asarray(b, dtype=np.float64))
     if a.ndim != 1 or b.ndim != 1 or b.size == 0:
         raise ValueError(f"a and b must be 1-D with at least one b; got a shape {a.shape}, b shape {b.shape}")
-    if not (np.isfinite(dt) and dt > 0):
-        raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+    check_dt(dt)
     return ArxModel(a=a, b=b, dt=float(dt), bias=float(bias))
 
 

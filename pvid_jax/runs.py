@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pvid_jax._numerics import finite_real
+from pvid_jax._numerics import check_dt
 
 
 class DataError(ValueError):
@@ -86,8 +86,7 @@ class Runs:
             forcing = _samples(self.forcing, "forcing")
             if forcing.shape != u.shape:
                 raise DataError(f"forcing has shape {forcing.shape}, expected {u.shape}")
-        if not (finite_real(self.dt) and self.dt > 0):
-            raise DataError(f"dt must be a positive number of seconds, got {self.dt!r}")
+        check_dt(self.dt, DataError)
         object.__setattr__(self, "dt", float(self.dt))
         names = _labels(self.names, "names")
         conditions = _labels(self.conditions, "conditions")
@@ -215,15 +214,15 @@ def stack_runs(signals, *, dt, names, conditions, truth=None) -> Runs:
         for column in columns:
             if run.get(column) is None:
                 raise DataError(f"run {name!r} has no {column}")
-            arrays[column] = np.asarray(run[column])
-            if arrays[column].dtype == object:  # numbers held as Python objects
+            x = np.asarray(run[column])
+            if x.dtype == object:  # numbers held as Python objects
                 try:
-                    arrays[column] = arrays[column].astype(np.float64)
+                    x = x.astype(np.float64)
                 except (TypeError, ValueError):
                     raise DataError(f"run {name!r}: {column} must hold numbers") from None
-            if arrays[column].ndim != 1 or arrays[column].size == 0:
-                raise DataError(f"run {name!r}: {column} must be 1-D with at least one sample; got shape "
-                                f"{arrays[column].shape}")
+            if x.ndim != 1 or x.size == 0:
+                raise DataError(f"run {name!r}: {column} must be 1-D with at least one sample; got shape {x.shape}")
+            arrays[column] = x
         if len({x.size for x in arrays.values()}) > 1:
             sizes = ", ".join(f"{column} {x.size}" for column, x in arrays.items())
             raise DataError(f"run {name!r}: its signals differ in length ({sizes} samples); each needs a sample at "

@@ -33,7 +33,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import fft, interpolate, optimize, signal
 
-from pvid_jax._numerics import finite_real, whole_number
+from pvid_jax._numerics import check_dt, whole_number
 from pvid_jax.analysis import rational_phase
 from pvid_jax.runs import Runs, stack_runs
 
@@ -268,8 +268,7 @@ def _check_grid(dt, fine, delay, top):
     """Fine step h (s) and the delay in whole fine samples (None: no delay to place); the
     forcing's highest frequency ``top`` (rad/s) must lie below the Nyquist frequency pi/dt, or
     the samples alias it. Errors say what is allowed."""
-    if not (finite_real(dt) and dt > 0):
-        raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+    check_dt(dt)
     if not whole_number(fine, 1):
         raise ValueError(f"fine must be a positive whole number of fine steps per sample, got {fine!r}")
     if top >= np.pi / dt:
