@@ -1169,12 +1169,12 @@ TIME_HISTORIES = 100
 0.3 s each); the report says how many it drew."""
 
 
-def fit_report(directory: Path, summary: FitSummary, runs, document: dict, *, points=None, summary_text=None,
+def fit_report(directory: Path, summary: FitSummary, runs, document: dict, *, summary_text: str, points=None,
                start: float = 0.0, progress=None, time_histories: int | None = TIME_HISTORIES):
     """The --report folder: Bode per condition (with the open-loop Fourier ``points``, if any),
     crossover strip plot, time histories (of the first ``time_histories`` runs; None: all),
-    table, JSON. ``summary_text``: the terminal's summary, shown as the page's (None: made here
-    without the Fourier points' line). ``start``: the time of the runs' first sample (a window's)."""
+    table, JSON. ``summary_text``: the terminal's summary, shown as the page's. ``start``: the
+    time of the runs' first sample (a window's)."""
     from pvid_jax import report
 
     directory.mkdir(parents=True, exist_ok=True)
@@ -1196,8 +1196,6 @@ def fit_report(directory: Path, summary: FitSummary, runs, document: dict, *, po
     times_text = "" if drawn == runs.n_runs else (
         f"The first {drawn} of {runs.n_runs} runs (pvid fit --time-histories N or all draws more); every run's "
         "values are in the summary above and in results.json.")
-    if summary_text is None:
-        summary_text = _fit_summary_text(summary, runs, document["conditions"], document.get("comparison"))
     sections = [report.Section("Summary", preformatted=summary_text)]
     if summary.coefficients is not None:
         table = report.table3_summary({int(summary.model.split(":")[1]): summary.coefficients}, runs.conditions)

@@ -69,7 +69,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pvid_jax._numerics import finite_real
+from pvid_jax._numerics import check_dt
 from pvid_jax.runs import DataError, Runs, stack_runs
 
 __all__ = [
@@ -88,8 +88,10 @@ TIME_STEP_TOLERANCE = 1e-3
 DT_AGREEMENT = 1e-3
 
 TABLE_SUFFIXES = (".csv", ".tsv")
-EXPLICIT_TABLE_SUFFIXES = TABLE_SUFFIXES + (".txt", ".dat")
+TEXT_SUFFIXES = (".txt", ".dat")
+EXPLICIT_TABLE_SUFFIXES = TABLE_SUFFIXES + TEXT_SUFFIXES
 DATA_SUFFIXES = TABLE_SUFFIXES + (".npz", ".mat")
+NAMED_SUFFIXES = EXPLICIT_TABLE_SUFFIXES + (".npz", ".mat")  # read when a glob or a list names them
 SPREADSHEET_SUFFIXES = (".xlsx", ".xls", ".xlsm", ".ods", ".numbers")
 COMPRESSED_SUFFIXES = (".gz", ".bz2", ".xz", ".zip", ".7z")
 MANIFEST_NAME = "runs.csv"
@@ -137,7 +139,8 @@ def load_runs(
         path: a folder (every ``.csv``, ``.tsv``, ``.npz`` and ``.mat`` file in it,
             sorted by name, not recursive; its ``runs.csv`` is its manifest, never a
             run; its ``.txt``, ``.dat``, compressed and spreadsheet files are reported
-            as bad files, not read and not dropped, except ``readme*`` and ``license*``),
+            as bad files, not read and not dropped, except ``readme*`` and ``license*``
+            (``licence*``)),
             a glob pattern (matches sorted; those file types and ``.txt``, ``.dat``),
             one file, or a list of files (kept in the given order).
         input: the identifier's input: a column name or a difference ``"a - b"`` of
@@ -210,8 +213,7 @@ def load_runs_report(
     column_names = _check_columns(columns)
     sep = _check_delimiter(delimiter)
     if dt is not None:
-        if not (finite_real(dt) and dt > 0):  # as Runs checks it: a string is refused, not parsed
-            raise DataError(f"dt must be a positive number of seconds, got {dt!r}")
+        check_dt(dt, DataError)  # as Runs checks it: a string is refused, not parsed
         dt = float(dt)
 
     selection = _select_files(path)
@@ -346,11 +348,9 @@ def _select_files(path) -> _Selection:
 def _select_folder(folder: Path) -> _Selection:
     entries = sorted(folder.iterdir(), key=lambda q: q.name)
     files = [q for q in entries if q.is_file() and q.suffix.lower() in DATA_SUFFIXES and not _is_manifest_name(q)]
-    problems = [(q.name, _spreadsheet_reason(q)) for q in entries
-                if q.is_file() and q.suffix.lower() in SPREADSHEET_SUFFIXES]
+    problems = [(q.name, reason) for q in entries if q.is_file() and (reason := _unread_reason(q, folder))]
     problems += [(q.name, f"a broken link (to {os.readlink(q)}, which does not exist); fix or remove it")
                  for q in entries if q.is_symlink() and not q.exists() and q.suffix.lower() in DATA_SUFFIXES]
-    problems += [(q.name, _unread_reason(q, folder)) for q in entries if q.is_file() and _unread_reason(q, folder)]
     manifest = next((q for q in entries if q.is_file() and _is_manifest_name(q)), None)
     if not files and not problems:
         subfolders = [q.name for q in entries if q.is_dir()
@@ -365,11 +365,9 @@ def _select_folder(folder: Path) -> _Selection:
 
 def _select_glob(pattern: str) -> _Selection:
     matched = sorted(Path(m) for m in globlib.glob(os.path.expanduser(pattern), recursive=True))
-    readable = EXPLICIT_TABLE_SUFFIXES + (".npz", ".mat")  # a pattern names its files, as a list does
-    files = [m for m in matched if m.is_file() and m.suffix.lower() in readable and not _is_manifest_name(m)
-             and not (m.suffix.lower() in (".txt", ".dat") and _is_note(m))]
-    refused = [(m, _spreadsheet_reason(m)) for m in matched if m.is_file() and m.suffix.lower() in SPREADSHEET_SUFFIXES]
-    refused += [(m, _compressed_reason(m)) for m in matched if m.is_file() and m.suffix.lower() in COMPRESSED_SUFFIXES]
+    files = [m for m in matched if m.is_file() and m.suffix.lower() in NAMED_SUFFIXES and not _is_manifest_name(m)
+             and not (m.suffix.lower() in TEXT_SUFFIXES and _is_note(m))]
+    refused = [(m, reason) for m in matched if m.is_file() and (reason := _refused_reason(m))]
     manifests = [m for m in matched if m.is_file() and _is_manifest_name(m)]
     if not files and not refused:
         raise DataError(f"{pattern}: no .csv, .tsv, .txt, .dat, .npz or .mat files match this pattern")
@@ -407,7 +405,7 @@ def _select_list(paths: list, text_given: list) -> _Selection:
             problems.append((name, "is a folder; give the folder alone as path, or its files"))
         elif p.suffix.lower() in SPREADSHEET_SUFFIXES:
             problems.append((name, _spreadsheet_reason(p)))
-        elif p.suffix.lower() not in EXPLICIT_TABLE_SUFFIXES + (".npz", ".mat"):
+        elif p.suffix.lower() not in NAMED_SUFFIXES:
             problems.append((name, f"unsupported file type '{p.suffix}'; give .csv, .tsv, .txt, .dat, .npz or .mat"))
         else:
             selection.files.append(p)
@@ -426,8 +424,14 @@ def _spreadsheet_reason(p: Path) -> str:
     return f"spreadsheet files ({p.suffix}) are not read; export the sheet as CSV"
 
 
-def _compressed_reason(p: Path) -> str:
-    return f"compressed files ({p.suffix}) are not read; decompress it"
+def _refused_reason(p: Path) -> str | None:
+    """Why a spreadsheet or a compressed file is never read as a run; None for other files."""
+    suffix = p.suffix.lower()
+    if suffix in SPREADSHEET_SUFFIXES:
+        return _spreadsheet_reason(p)
+    if suffix in COMPRESSED_SUFFIXES:
+        return f"compressed files ({p.suffix}) are not read; decompress it"
+    return None
 
 
 def _is_note(p: Path) -> bool:
@@ -439,9 +443,9 @@ def _unread_reason(p: Path, folder: Path) -> str | None:
     """Why a file in a folder that may hold a run is not read (a folder reads only
     DATA_SUFFIXES): so that it is reported, never dropped. None for a file that is no run's."""
     suffix = p.suffix.lower()
-    if suffix in COMPRESSED_SUFFIXES:
-        return _compressed_reason(p)
-    if suffix in (".txt", ".dat") and not _is_note(p):
+    if (refused := _refused_reason(p)) is not None:
+        return refused
+    if suffix in TEXT_SUFFIXES and not _is_note(p):
         return (f"a folder's {suffix} files are not read (only .csv, .tsv, .npz and .mat); to read them give a "
                 f"glob ('{folder.as_posix()}/*{suffix}') or the files, or rename them .csv")
     return None
