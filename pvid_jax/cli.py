@@ -930,7 +930,7 @@ def reproduce(out: Path, *, seed: int = 0, with_oe: bool = False, progress: Prog
     report.write_html_report(out, title="pvid reproduce: Hess & Mnich, identification of pilot-vehicle dynamics",
                              sections=sections, results=results,
                              intro="The seed's analysis on the embedded simulated data (pvid_jax.synthetic).")
-    results["_figures"] = sorted({name for section in sections for name, _ in section.figures})
+    results["_figures"] = report.figure_names(sections)
     return results
 
 
@@ -1154,6 +1154,11 @@ def _fit_summary_text(summary: FitSummary, runs, statistics: dict, comparison: d
     for i in np.flatnonzero(~np.asarray(summary.converged, bool)):
         reason = summary.messages[i] if i < len(summary.messages) else ""
         lines.append(f"{runs.names[i]} did not converge: {reason or 'no reason given'}")
+    poor = np.flatnonzero(np.asarray(summary.vaf, float) < 0)
+    if poor.size:  # converged or not: the fit is worse than the output's mean
+        lines.append(f"{poor.size} run(s) have a negative VAF (the model follows the output less well than the "
+                     "output's mean does): check the model, the plant and the columns before reading their "
+                     "parameters or crossover: " + ", ".join(f"{runs.names[i]} ({summary.vaf[i]:.1f} %)" for i in poor))
     if comparison is not None:
         a, b = comparison["conditions"]
         if comparison["p"] is None:

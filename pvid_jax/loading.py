@@ -403,8 +403,8 @@ def _select_list(paths: list, text_given: list) -> _Selection:
             problems.append((name, "file not found; check the path"))
         elif p.is_dir():
             problems.append((name, "is a folder; give the folder alone as path, or its files"))
-        elif p.suffix.lower() in SPREADSHEET_SUFFIXES:
-            problems.append((name, _spreadsheet_reason(p)))
+        elif (refused := _refused_reason(p)) is not None:
+            problems.append((name, refused))
         elif p.suffix.lower() not in NAMED_SUFFIXES:
             problems.append((name, f"unsupported file type '{p.suffix}'; give .csv, .tsv, .txt, .dat, .npz or .mat"))
         else:

@@ -47,6 +47,7 @@ __all__ = [
     "format_table_html",
     "to_jsonable",
     "write_json_atomic",
+    "figure_names",
     "write_html_report",
 ]
 
@@ -705,6 +706,11 @@ FIGURE_LIST = ".pvid_figures"
 the folder replaces those and leaves every other PNG alone."""
 
 
+def figure_names(sections: Sequence[Section]) -> list[str]:
+    """The figures (file names) that the sections show, each once, sorted."""
+    return sorted({name for section in sections for name, _ in section.figures})
+
+
 def write_html_report(directory, *, title: str, sections: Sequence[Section], results: Mapping,
                       intro: str = "") -> Path:
     """Write ``index.html``, ``results.json`` and :data:`FIGURE_LIST` into ``directory`` (PNGs
@@ -716,11 +722,11 @@ def write_html_report(directory, *, title: str, sections: Sequence[Section], res
     """
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
-    referenced = {name for section in sections for name, _ in section.figures}
+    referenced = figure_names(sections)
     missing = sorted(name for name in referenced if not (directory / name).is_file())
     if missing:
         raise FileNotFoundError(f"the report names figures that are not in {directory}: {', '.join(missing)}")
-    (directory / FIGURE_LIST).write_text("".join(f"{name}\n" for name in sorted(referenced)))
+    (directory / FIGURE_LIST).write_text("".join(f"{name}\n" for name in referenced))
     extra = sorted(p.name for p in directory.glob("*.png") if p.name not in referenced)
     sections = list(sections)
     if extra:

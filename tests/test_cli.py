@@ -741,6 +741,29 @@ def test_the_report_and_summary_leave_out_runs_that_did_not_converge(tmp_path, m
     assert "the median over the 4 runs that converged of each run's median |difference|: 2.50 dB, 2.5 deg" in line
 
 
+def test_the_summary_names_the_runs_with_a_negative_vaf():
+    # a converged fit of the wrong structure (a review's case: "crossover" with a plant 1/s, VAF
+    # -268 %) was reported like a good one; a VAF below 0 is worse than the output's mean
+    from types import SimpleNamespace
+
+    from pvid_jax import cli
+
+    n = 4
+    vaf = np.array([85.0, -268.0, 0.0, -0.5])
+    summary = cli.FitSummary(
+        model="crossover", method="oe", param_names=["wc"], params=np.ones((n, 1)), stderr=np.zeros((n, 1)),
+        converged=np.ones(n, bool), tau=np.zeros(n), wc=np.full(n, 2.0), phase_margin_deg=np.full(n, 40.0),
+        tau_e=np.full(n, 0.3), vaf=vaf, r2=np.full(n, 0.9), whiteness_p=np.full(n, 0.5),
+        independence_p=np.full(n, 0.5), omega=np.ones(1), response=np.ones((n, 1)), prediction=np.zeros((n, 4)),
+        prediction_label="", in_band=np.ones(n, bool))
+    runs = SimpleNamespace(conditions=("",) * n, names=tuple(f"r{i}" for i in range(n)), n_runs=n, dt=0.1)
+    text = cli._fit_summary_text(summary, runs, cli.condition_statistics(summary, runs.conditions), None)
+    assert "2 run(s) have a negative VAF" in text and text.endswith(": r1 (-268.0 %), r3 (-0.5 %)")
+    summary.vaf = np.abs(vaf)
+    assert "negative VAF" not in cli._fit_summary_text(summary, runs, cli.condition_statistics(summary, runs.conditions),
+                                                       None)
+
+
 def test_a_windows_time_histories_are_drawn_at_the_windows_times(campaign_folder, tmp_path, monkeypatch,
                                                                  empty_figures):
     # pvid fit --window 5:45 drew its time histories from 0 s: every event 5 s early. The

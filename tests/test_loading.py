@@ -629,6 +629,9 @@ def test_a_folders_text_and_compressed_files_are_reported_not_dropped(tmp_path):
         ("d.csv.gz", "compressed files (.gz) are not read")]
     runs = load_one(str(tmp_path / "[abc].*"))  # a glob names its files: .txt and .dat are read
     assert runs.names == ("a.csv", "b.txt", "c.dat")
+    with pytest.raises(DataError) as excinfo:  # a file named in a list, too (was "unsupported file type")
+        load_one([tmp_path / "a.csv", tmp_path / "d.csv.gz"])
+    assert message(excinfo).startswith("d.csv.gz: compressed files (.gz) are not read; decompress it")
     (tmp_path / "d.csv.gz").unlink()
     assert load_one(str(tmp_path / "*")).names == ("a.csv", "b.txt", "c.dat")  # but never README.txt
     for i in range(3):
