@@ -29,7 +29,19 @@ from scipy import stats
 
 
 WHITENESS_LAGS = 20
-"""Lags of the residual analysis' Ljung-Box test (MATLAB's ``resid`` plots 25)."""
+"""Lags of the residual analysis' Ljung-Box test (MATLAB's ``resid`` plots 25); twice the
+noise model's parameters where that is more (see :func:`whiteness_lags`)."""
+
+NULL_SHARE = 1e-12
+"""A parameter whose squared share in the null space of JᵀJ exceeds this is undetermined
+(:func:`undetermined`); rounding leaves the others about 1e-30."""
+
+
+def whiteness_lags(fitted: int) -> int:
+    """Lags of the whiteness test of residuals whitened by ``fitted`` noise parameters: the
+    test has lags - fitted degrees of freedom, so at least twice ``fitted`` (an ``"ar:20"``
+    model would otherwise leave none)."""
+    return max(WHITENESS_LAGS, 2 * int(fitted))
 
 
 def _fft_size(n: int) -> int:
@@ -129,53 +141,66 @@ def default_lags(n_samples: int) -> int:
     return int(max(10, round(2.0 * np.sqrt(n_samples))))
 
 
-def morelli(jacobian, residual, *, segments=None, lags: int | None = None, n_linear: int = 0,
+def morelli(jacobian, residual, *, channels: int = 1, lags: int | None = None, n_linear: int = 0,
             n_residuals: int | None = None):
     """Morelli's covariance for coloured residuals (see module doc).
 
     Args:
         jacobian: ``[M, P]`` dr/dtheta. residual: ``[M]``.
-        segments: lengths of consecutive independent channels in r (e.g. two measured
-            signals stacked); autocorrelations are taken within each and summed. None: one.
-        lags: Bartlett window length; None: :func:`default_lags` of the segment length.
+        channels: r holds this many measured signals of M / channels samples each, stacked
+            and aligned in time (a closed-loop fit's output and error). Their auto- and
+            cross-correlations both enter: R(k) is the channels' covariance matrix at lag k,
+            as in Morelli & Klein's multi-output form, since one noise drives them all.
+        lags: Bartlett window length; None: :func:`default_lags` of the samples fitted per
+            channel (those with a non-zero residual).
         n_linear: linear parameters projected out (for the dof of the variance).
         n_residuals: residuals fitted, for that dof (as in :func:`cramer_rao`); None: M.
     """
     J = np.asarray(jacobian, float)
     r = np.asarray(residual, float)
     m, p = J.shape
-    segments = [m] if segments is None else list(segments)
+    if m % channels:
+        raise ValueError(f"{m} residuals do not split into {channels} channels of equal length")
+    length = m // channels
+    rs, Js = r.reshape(channels, length), J.reshape(channels, length, p)
     information = J.T @ J
     inverse = np.linalg.pinv(information, hermitian=True)
-    middle = np.zeros((p, p))
-    start = 0
     fitted = m if n_residuals is None else int(n_residuals)
     dof_scale = fitted / max(fitted - p - n_linear, 1)
-    for length in segments:
-        rs = r[start:start + length]
-        Js = J[start:start + length]
-        start += length
-        used = int(np.count_nonzero(rs))  # zero-weighted samples carry r = 0 exactly
-        n_lags = default_lags(max(used, 1)) if lags is None else int(lags)
-        size = _fft_size(length)
-        autocorrelation = _lagged_products(rs, size) / max(used, 1)
-        k = np.arange(size)
-        lag = np.minimum(k, size - k)
-        window = np.clip(1.0 - lag / n_lags, 0.0, None)
-        tapered_spectrum = np.real(np.fft.rfft(autocorrelation * window * dof_scale, size))
-        spectrum_J = np.fft.rfft(Js, size, axis=0)  # [freqs, P]
-        # Σ_ij J_i R(i-j) J_j = (1/size) Σ_f conj(Ĵ_f) S_f Ĵ_f over the full circle
-        weights = np.full(spectrum_J.shape[0], 2.0)
-        weights[0] = 1.0
-        if size % 2 == 0:
-            weights[-1] = 1.0
-        middle += np.real(np.einsum("f,fa,fb->ab", weights * tapered_spectrum, np.conj(spectrum_J), spectrum_J)) / size
+    used = max(int(np.max(np.count_nonzero(rs, axis=1))), 1)  # zero-weighted samples carry r = 0 exactly
+    n_lags = default_lags(used) if lags is None else int(lags)
+    size = _fft_size(length)
+    lag = np.minimum(np.arange(size), size - np.arange(size))
+    taper = np.clip(1.0 - lag / n_lags, 0.0, None) * dof_scale / used
+    spectrum_r = np.fft.rfft(rs, size, axis=1)  # [channels, freqs]
+    spectrum_J = np.fft.rfft(Js, size, axis=1)  # [channels, freqs, P]
+    # R_cd(k) = Σ_t r_c,t+k r_d,t / used, tapered; Σ_ij J_ci R_cd(i - j) J_dj = (1/size) Σ_f
+    # conj(Ĵ_cf) S_cd,f Ĵ_df over the full circle, whose f and -f terms are conjugate
+    cross = np.fft.irfft(spectrum_r[:, None] * np.conj(spectrum_r[None, :]), size, axis=-1)
+    spectrum = np.fft.rfft(cross * taper, size, axis=-1)  # [channels, channels, freqs]
+    weights = np.full(spectrum_J.shape[1], 2.0)
+    weights[0] = 1.0
+    if size % 2 == 0:
+        weights[-1] = 1.0
+    middle = np.real(np.einsum("f,cdf,cfa,dfb->ab", weights, spectrum, np.conj(spectrum_J), spectrum_J)) / size
     return inverse @ middle @ inverse
 
 
+def undetermined(jacobian) -> np.ndarray:
+    """``[P]`` bool: parameters with a share in the null space of JᵀJ (as the pseudo-inverse
+    of :func:`cramer_rao` and :func:`morelli` cuts it), which the data do not fix: their
+    variance is infinite, where the pseudo-inverse would put 0."""
+    J = np.asarray(jacobian, float)
+    eigenvalues, vectors = np.linalg.eigh(J.T @ J)
+    cutoff = J.shape[1] * np.finfo(float).eps * max(float(eigenvalues[-1]), 0.0)
+    null = vectors[:, eigenvalues <= cutoff]
+    return np.sum(null**2, axis=1) > NULL_SHARE
+
+
 def correlation(covariance):
-    """Correlation matrix of a covariance (NaN where a variance is not positive)."""
+    """Correlation matrix of a covariance (NaN in the rows and columns of a variance that is
+    not positive and finite)."""
     covariance = np.asarray(covariance, float)
-    sd = np.sqrt(np.clip(np.diag(covariance), 0, None))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return covariance / np.outer(sd, sd)
+    variance = np.diag(covariance)
+    sd = np.sqrt(np.where(np.isfinite(variance) & (variance > 0), variance, np.nan))
+    return covariance / np.outer(sd, sd)

@@ -25,16 +25,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from pvid_jax._numerics import check_dt, float64, on_padded_rows, whole_number
-from pvid_jax._uncertainty import information_criteria, profiled_log_likelihood
+from pvid_jax._uncertainty import NULL_SHARE, information_criteria, profiled_log_likelihood
 from pvid_jax.runs import DataError, Runs
 from pvid_jax.sampled import table1, w_prime
 
 __all__ = ["ArxFit", "ArxModel", "arx_model", "fit_arx"]
-
-NULL_SHARE = 1e-12
-"""A coefficient whose squared share in the observation matrix's null space exceeds this is
-undetermined (standard error inf); rounding leaves the others about 1e-30."""
-
 
 def _z_of_w_prime(omega, dt):
     """z = (1 + j omega T/2)/(1 - j omega T/2): the point of the unit circle read as w' = j omega."""

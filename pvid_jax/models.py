@@ -26,8 +26,10 @@ Parameters are reached through smooth transforms of an unconstrained vector ``z`
 
 - ``"positive"``: p = exp(z), for gains, time constants, break frequencies, wn and zeta
   (so zeta > 0, any damping, over- or under-damped);
-- ``"delay"``: tau = 0.1 s · softplus(z): positive, nearly linear above ~0.1 s, and tau -> 0
-  is reachable without the exp-transform's vanishing gradient;
+- ``"delay"``: tau = 0.1 s · softplus(z): positive and nearly linear above ~0.1 s (a constant
+  gradient over the delays a pilot has, where exp's would grow with tau); below ~0.01 s it is
+  exp-like, so tau -> 0 is approached, not reached (the fit flags such a delay, and its standard
+  error is taken over tau itself, see ``fit_oe``);
 - ``"real"``: p = z, for the coefficients of a user model's numerator (any sign).
 
 A model fitted to samples at interval dt (:meth:`Model.sampled_at`, as ``fit_oe`` does) keeps
@@ -59,6 +61,8 @@ from dataclasses import dataclass, replace
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from pvid_jax._numerics import check_dt, whole_number
 
 __all__ = [
     "MODEL_NAMES",
@@ -183,8 +187,9 @@ def _numerator_phase(numerator, omega):
     smallest possible root (Cauchy's bound |n_0| / (|n_0| + max |n_j|)) and omega, where the
     angle is 0, up to max omega, the requested points merged in. So a frequency's phase does
     not depend on which others are asked for (it did when only they were unwrapped: 30 rad/s
-    came out 360 deg apart alone and among 0.1-30 rad/s). Exact while no factor's angle
-    moves by π between grid points (a zero pair damped less than about 0.01)."""
+    came out 360 deg apart alone and among 0.1-30 rad/s), while no factor's angle moves by π
+    between grid points, whose spacing the requested range sets (a zero pair damped less than
+    about 0.01 can break that)."""
     coefficients = jnp.stack([jnp.asarray(c) for c in numerator])
     shape = jnp.shape(omega)
     omega = jnp.ravel(jnp.asarray(omega, dtype=coefficients.dtype))
@@ -232,8 +237,7 @@ class Model:
 
     def sampled_at(self, dt: float) -> "Model":
         """This structure fitted to samples at interval dt (s): :attr:`nyquist` = pi/dt."""
-        if not dt > 0:
-            raise ValueError(f"the sample interval dt must be > 0 s; got {dt!r}")
+        check_dt(dt)
         return replace(self, nyquist=float(np.pi / dt))
 
     # -- parameters -------------------------------------------------------------------
@@ -497,7 +501,7 @@ def rational_model(n_zeros: int, n_poles: int, *, integrator: bool = False, dela
         integrator: include a free 1/s.
         delay: include e^{-tau s} (parameter ``tau``, s).
     """
-    if int(n_zeros) != n_zeros or n_zeros < 0 or int(n_poles) != n_poles or n_poles < 0:
+    if not (whole_number(n_zeros, 0) and whole_number(n_poles, 0)):
         raise ValueError(f"n_zeros and n_poles must be whole numbers >= 0; got {n_zeros!r}, {n_poles!r}")
     n_zeros, n_poles = int(n_zeros), int(n_poles)
     total = n_poles + int(bool(integrator))
@@ -553,7 +557,8 @@ def get_model(model) -> Model:
                      integrator=model == "precision-k/s")
     if model.startswith("table1:"):
         try:
-            entry = int(model.split(":", 1)[1])
+            text = model.split(":", 1)[1]
+            entry = int(text) if text.isdigit() else None  # not " 8", "+8" or "8 "
         except ValueError:
             entry = None
         if entry is None or not 1 <= entry <= 8:

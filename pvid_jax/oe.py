@@ -1251,8 +1251,9 @@ def _initial_estimates(runs: Runs, cfg: _Config, *, init, starts, delay_range, i
         missing = [n for n in model.param_names if n not in init and n not in optional]
         unknown = sorted(set(init) - set(model.param_names))
         if missing or unknown:
-            raise ValueError(f"init for model {model.name!r} needs {list(model.param_names)} ('tau' may be left to "
-                             f"the start delays); missing {missing}, not parameters of the model {unknown}")
+            leave = " ('tau' may be left to the start delays)" if model.delay else " (it has no delay)"
+            raise ValueError(f"init for model {model.name!r} needs {list(model.param_names)}{leave}; missing "
+                             f"{missing}, not parameters of the model {unknown}")
         for name, value in init.items():
             if np.size(value) not in (1, runs.n_runs):
                 raise ValueError(f"init[{name!r}] has {np.size(value)} values; it needs one, or one per run "
@@ -1427,6 +1428,10 @@ class FittedModel:
     noise_C: np.ndarray = field(default_factory=lambda: np.ones(1))
     noise_D: np.ndarray = field(default_factory=lambda: np.ones(1))
 
+    def __post_init__(self):
+        if self.plant is not None:  # lists or arrays as fit_oe takes them (and hashable for its programs)
+            object.__setattr__(self, "plant", _plant_key(self.plant))
+
     @property
     def tau(self) -> float:
         return float(self.params.get("tau", 0.0))
@@ -1479,7 +1484,9 @@ def _crossover_values(model: Model, params: dict, plant, *, grid=None):
     The lowest |L| = 1 crossing on a dense log grid, refined by Newton steps on log|L| in
     log ω; the phase is continuous (sums of factor angles), so PM needs no unwrapping.
     """
-    grid = np.geomspace(1e-3, 1e3, 3000) if grid is None else grid
+    if grid is None:  # 500 points a decade from 1e-3 rad/s to 1e3 or ten times the Nyquist frequency
+        top = max(1e3, 10.0 * model.nyquist) if model.nyquist else 1e3
+        grid = np.geomspace(1e-3, top, int(round(500 * np.log10(top / 1e-3))))
     values = _params_to_rows(model, params)  # [runs, P]
     with float64():
         response, phase = (np.asarray(v) for v in _responses(jnp.asarray(values), jnp.asarray(grid), model=model))
@@ -1536,7 +1543,8 @@ class OEFit:
         start_costs: ``[runs, starts]`` final cost of every start; start_converged ``[runs,
             starts]`` whether each start converged; start_steps ``[runs, starts]`` its solver
             steps; start_delays ``[starts]`` (s).
-        residual_variance: ``[runs]`` variance of the one-step prediction errors in output units².
+        residual_variance: ``[runs]`` variance of the output's one-step prediction errors in
+            output units² (of the output channel alone in a two-channel closed-loop fit).
         vaf: ``[runs]`` variance accounted for, 1 - var(y - ŷ)/var(y), ŷ the simulated output.
         r2: ``[runs]`` 1 - Σ(y - ŷ)²/Σy² (the seed's Eq. 14 form) of the simulated output.
         simulated: ``[runs, channels, samples]`` ŷ, the fitted model's simulated measured
@@ -1551,8 +1559,9 @@ class OEFit:
             closed-loop fit with a plant also simulates the error (channel 1, as
             ``runs.input``).
         whiteness_p: ``[runs]`` residual analysis: the Ljung-Box p-value of the whitened
-            one-step prediction errors over 20 lags, less the noise
-            model's parameters (the smallest over the measured channels, times their number).
+            one-step prediction errors over 20 lags (or twice the noise model's parameters, if
+            more), less the noise model's parameters (the smallest over the measured channels,
+            times their number).
             Small (say < 0.01): the noise model has not whitened the errors. The standard
             errors allow for that (Morelli's correction), but a direct fit on closed-loop data
             is consistent only with a noise model that does whiten them: compare with
@@ -1563,11 +1572,16 @@ class OEFit:
             ``resid`` cross-correlation in one number). Small: the model misses input-driven
             dynamics. It assumes white errors, so read it where whiteness_p is not small.
         stderr: name -> ``[runs]`` standard errors with Morelli's correction for coloured
-            residuals (the reported default); stderr_cramer_rao: the uncorrected bounds.
+            residuals (the reported default; with a plant in closed loop over both channels,
+            their cross-correlation included); stderr_cramer_rao: the uncorrected bounds. A
+            parameter at its transform's limit (zeta or tau near 0) gets the bound over the
+            parameter itself; inf where the data do not fix it (its transform underflowed).
         covariance, covariance_cramer_rao: ``[runs, P, P]`` over ``model.param_names``.
         correlation: ``[runs, P, P]`` parameter correlations (from ``covariance``).
         delay_identifiable: ``[runs]`` False where |corr(tau, other)| > 0.95,
-            stderr(tau) > 0.5·tau, or tau < dt/10 (driven to its lower bound, zero).
+            stderr(tau) > 0.5·tau (or is not finite), or tau < dt/10 (driven to its lower
+            bound, zero). A correlation with a parameter of infinite variance is undefined and
+            not counted.
         log_likelihood: ``[runs]`` Gaussian log-likelihood of the one-step prediction errors
             over the fitted samples, each measured channel's variance at its maximum-likelihood
             value, in the measured output's units. n_estimated: parameters estimated per run
@@ -1665,7 +1679,7 @@ class OEFit:
             response = response * _plant_response(self.plant, omega)[None]
             phase = phase + _plant_phase(self.plant, omega)[None]
         cov = self.covariance if corrected else self.covariance_cramer_rao
-        spread = lambda g: np.sqrt(np.clip(np.einsum("rfa,rab,rfb->rf", g, cov, g), 0, None))
+        spread = lambda g: np.sqrt(_propagated_variance(g, cov[:, None]))
         return {"omega": omega, "magnitude_db": 20.0 * np.log10(np.abs(response)), "phase_deg": np.degrees(phase),
                 "magnitude_db_stderr": 20.0 / np.log(10.0) * spread(jacobian.real),
                 "phase_deg_stderr": np.degrees(spread(jacobian.imag))}
@@ -1676,7 +1690,8 @@ class OEFit:
         Returns dict of ``[runs]`` arrays: wc (rad/s), phase_margin_deg (deg), tau_e (s), and
         wc_stderr, phase_margin_deg_stderr, tau_e_stderr propagated from the parameter
         covariance (Morelli-corrected when ``corrected``, else Cramér-Rao) through the
-        implicit-function gradients at |L(j wc)| = 1. NaN where there is no crossing.
+        implicit-function gradients at |L(j wc)| = 1. NaN where there is no crossing between
+        1e-3 rad/s and 1e3 rad/s (or ten times the Nyquist frequency, if that is higher).
         in_band: ``[runs]`` bool, False where there is no crossing or it lies above the
         Nyquist frequency π/dt of the samples fitted (``model.nyquist``): the fitted gain
         there is extrapolated, not measured, so such a wc (and its phase margin) is not a
@@ -1691,10 +1706,21 @@ class OEFit:
         cov = self.covariance if corrected else self.covariance_cramer_rao
         out = dict(values)
         for key, grad in (("wc", dwc), ("phase_margin_deg", dpm_deg), ("tau_e", dtau_e)):
-            var = np.einsum("ra,rab,rb->r", grad, cov, grad)
-            out[f"{key}_stderr"] = np.where(np.isfinite(wc), np.sqrt(np.clip(var, 0, None)), np.nan)
+            out[f"{key}_stderr"] = np.where(np.isfinite(wc), np.sqrt(_propagated_variance(grad, cov)), np.nan)
         out["in_band"] = _in_band(self.model, wc)
         return out
+
+
+def _propagated_variance(g, cov):
+    """gᵀ·cov·g over the last axis (delta method), ``g [..., P]``, ``cov [..., P, P]``
+    broadcasting: inf where g leans on a parameter of infinite variance (one the data do not
+    fix), NaN where the covariance is unknown."""
+    variance = np.diagonal(cov, axis1=-2, axis2=-1)
+    infinite = np.isinf(variance)
+    pair = infinite[..., :, None] | infinite[..., None, :]
+    finite = np.clip(np.einsum("...a,...ab,...b->...", g, np.where(pair, 0.0, cov), g), 0, None)
+    leans = np.any(infinite & (g != 0), axis=-1)
+    return np.where(leans, np.inf, finite)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -2002,6 +2028,35 @@ def _best_starts(cfg: _Config, z, cost, code, burn_in: float):
     return best, code, finite & (code == _RESULT_NAMES.index("successful"))
 
 
+def _physical_covariances(J, residual, T, *, channels, n_linear, n_residuals):
+    """(Cramér-Rao, Morelli) covariances ``[P, P]`` of the model's physical parameters from the
+    Jacobian ``J`` over z (the model's P, then the noise model's) and dθ/dz ``T``.
+
+    T·Cov_z·Tᵀ, unless some z is undetermined: a parameter at its transform's limit (ζ or τ
+    driven to 0) leaves its z column near 0, and the pseudo-inverse then gives it variance 0.
+    Then the Jacobian is taken over θ itself (J·T⁺, the same covariance where T is regular),
+    and what the data still do not fix, such as a parameter whose transform has underflowed
+    (T's row 0), gets variance inf, its covariances NaN."""
+    P = T.shape[0]
+    fit = dict(n_linear=n_linear, n_residuals=n_residuals)
+    if not _uncertainty.undetermined(J)[:P].any():
+        cr, _ = _uncertainty.cramer_rao(J, residual, **fit)
+        mo = _uncertainty.morelli(J, residual, channels=channels, **fit)
+        return T @ cr[:P, :P] @ T.T, T @ mo[:P, :P] @ T.T
+    rows = np.max(np.abs(T), axis=1)
+    rows = np.where(rows > 0, rows, 1.0)  # scaled by rows: a tiny dθ/dz is not cut off against the others
+    J = np.concatenate([J[:, :P] @ np.linalg.pinv(T / rows[:, None]) / rows[None, :], J[:, P:]], axis=1)
+    bad = _uncertainty.undetermined(J)[:P]
+    out = []
+    for cov in (_uncertainty.cramer_rao(J, residual, **fit)[0],
+                _uncertainty.morelli(J, residual, channels=channels, **fit)):
+        cov = cov[:P, :P].copy()
+        cov[bad, :] = cov[:, bad] = np.nan
+        cov[bad, bad] = np.inf
+        out.append(cov)
+    return tuple(out)
+
+
 def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs, start_converged, start_steps, delays,
               converged,
               residual, simulation_error, beta, jac_z, *, settings):
@@ -2012,7 +2067,6 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
         physical, transform, C_D = on_padded_rows(lambda z: _physical_batch(z, model=model, noise=cfg.noise), z_best)
     weight = data["weight"]
     channels = cfg.channels
-    n_samples = runs.n_samples
     n_linear = beta.shape[1]
     cov = np.full((n_runs, P, P), np.nan)
     cov_cr = np.full((n_runs, P, P), np.nan)
@@ -2028,21 +2082,20 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
         if not np.all(np.isfinite(J)) or not np.all(np.isfinite(residual[i])):
             continue
         fitted = int(round(channels * n_used[i]))  # not the padding and burn-in rows
-        cr_z, variance_scaled = _uncertainty.cramer_rao(J, residual[i], n_linear=n_linear, n_residuals=fitted)
-        mo_z = _uncertainty.morelli(J, residual[i], segments=[n_samples] * channels, n_linear=n_linear,
-                                    n_residuals=fitted)
-        T = transform[i]
-        cov_cr[i] = T @ cr_z[:P, :P] @ T.T
-        cov[i] = T @ mo_z[:P, :P] @ T.T
-        variance[i] = variance_scaled * data["scale"][i, 0] ** 2
+        cov_cr[i], cov[i] = _physical_covariances(J, residual[i], transform[i], channels=channels,
+                                                  n_linear=n_linear, n_residuals=fitted)
+        # the output channel's one-step errors, with the whole fit's dof correction
+        output_errors = np.reshape(residual[i], (channels, -1))[0]
+        variance[i] = (output_errors @ output_errors * fitted / max(fitted - J.shape[1] - n_linear, 1)
+                       / n_used[i] * data["scale"][i, 0] ** 2)
         used = weight[i] > 0
         y = data["y"][i, 0, used]
         err = simulation_error[i, 0, used]
         vaf[i] = 1.0 - np.var(err) / np.var(y)
         r2[i] = 1.0 - np.sum(err**2) / np.sum(y**2)
         by_channel = np.reshape(residual[i], (channels, -1))
-        per_channel = [_uncertainty.ljung_box(r[used], lags=_uncertainty.WHITENESS_LAGS,
-                                              fitted=cfg.noise[1] + cfg.noise[2])
+        n_noise = cfg.noise[1] + cfg.noise[2]
+        per_channel = [_uncertainty.ljung_box(r[used], lags=_uncertainty.whiteness_lags(n_noise), fitted=n_noise)
                        for r in by_channel]
         whiteness_p[i] = min(1.0, channels * np.min(per_channel))  # NaN if any channel has no test
         independence_p[i] = _uncertainty.input_independence(by_channel[0], data["u"][i], used,
@@ -2055,8 +2108,9 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
     if model.delay:
         t = model.param_names.index("tau")
         others = np.delete(np.abs(corr[:, t, :]), t, axis=1)
-        # a delay driven to zero (its lower bound) is not identified, whatever its tiny s.e.
-        worst = np.max(np.nan_to_num(others, nan=1.0), axis=1)  # undefined correlation: not identified
+        # a correlation with a parameter the data do not fix (infinite variance) is undefined
+        # and says nothing of tau; tau's own variance must be finite
+        worst = np.max(np.where(np.isnan(others), 0.0, others), axis=1)
         identifiable = (worst <= 0.95) & (sd[:, t] <= 0.5 * tau) & (tau >= 0.1 * runs.dt)
     else:
         identifiable = np.zeros(n_runs, bool)

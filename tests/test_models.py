@@ -193,6 +193,22 @@ def test_crossover_with_a_non_minimum_phase_plant_is_on_the_branch_from_low_freq
     assert result["tau_e"] == pytest.approx(np.radians(90.0 - expected_pm) / w_c, rel=1e-6)
 
 
+def test_fitted_model_crossover_takes_a_plant_as_lists_and_a_fast_loop():
+    # FittedModel.crossover failed on a plant of lists ("Non-hashable static arguments"), which
+    # fit_oe takes; and a crossover above 1e3 rad/s, in band at dt = 1e-4 s, came out NaN.
+    # References: wc/s e^{-tau s} crosses at wc with PM = 90 deg - wc tau; with Yc = 1/s the
+    # loop wc/s² e^{-tau s} crosses at sqrt(wc) with PM = -sqrt(wc) tau
+    from pvid_jax.oe import FittedModel
+
+    fast = FittedModel(model=get_model("crossover").sampled_at(1e-4), params={"wc": 2000.0, "tau": 1e-5}).crossover()
+    assert fast["wc"] == pytest.approx(2000.0, rel=1e-9) and fast["in_band"]
+    assert fast["phase_margin_deg"] == pytest.approx(90.0 - np.degrees(2000.0 * 1e-5), abs=1e-6)
+    for plant in (([1.0], [1.0, 0.0]), (np.array([1.0]), np.array([1.0, 0.0]))):
+        looped = FittedModel(model=get_model("crossover"), params={"wc": 4.0, "tau": 0.1}, plant=plant).crossover()
+        assert looped["wc"] == pytest.approx(2.0, rel=1e-9)
+        assert looped["phase_margin_deg"] == pytest.approx(-np.degrees(0.2), abs=1e-6)
+
+
 def test_frequency_response_in_float32():
     model = get_model("precision-k/s")
     p = params_of(model, VALUES[0])
@@ -272,7 +288,7 @@ def test_models_are_hashable_structures():
     assert get_model(m) is m
 
 
-@pytest.mark.parametrize("name", ["foo", "table1:9", "table1:0", "table1:x", "crossover-NM", ""])
+@pytest.mark.parametrize("name", ["foo", "table1:9", "table1:0", "table1:x", "crossover-NM", "", "table1:8 ", "table1:+8"])
 def test_get_model_rejects_unknown_names(name):
     with pytest.raises(ValueError, match="Unknown model"):
         get_model(name)
@@ -287,7 +303,7 @@ def test_rational_model_rejects_bad_orders():
     with pytest.raises(ValueError, match="improper"):
         rational_model(2, 1)
     rational_model(2, 1, integrator=True)  # 2 zeros over 1 pole plus the integrator is proper
-    for bad in [(-1, 2), (1.5, 2), (0, -1)]:
+    for bad in [(-1, 2), (1.5, 2), (0, -1), (None, 2), (float("nan"), 2), (True, 1), (1, "2")]:
         with pytest.raises(ValueError, match="whole numbers"):
             rational_model(*bad)
 
@@ -353,5 +369,6 @@ def test_sampled_model_round_trip_and_out_of_strip_values():
     model.to_unconstrained(alias)
     with pytest.raises(ValueError, match="Nyquist frequency 37.69"):
         sampled.to_unconstrained(alias)
-    with pytest.raises(ValueError, match="dt must be > 0"):
-        model.sampled_at(0.0)
+    for dt in (0.0, np.inf, "0.1", True):  # inf gave a Nyquist frequency of 0, forcing every zeta >= 1
+        with pytest.raises(ValueError, match="dt must be a positive number of seconds"):
+            model.sampled_at(dt)

@@ -184,7 +184,7 @@ def test_cramer_rao_of_a_linear_regression():
     cov_padded, variance_padded = _uncertainty.cramer_rao(-padded_X, padded_r, n_residuals=m)
     assert variance_padded == pytest.approx(s2, rel=1e-14)
     np.testing.assert_allclose(cov_padded, cov, rtol=1e-12)
-    np.testing.assert_allclose(_uncertainty.morelli(-padded_X, padded_r, segments=[m + 40], lags=10, n_residuals=m),
+    np.testing.assert_allclose(_uncertainty.morelli(-padded_X, padded_r, lags=10, n_residuals=m),
                                _uncertainty.morelli(-X, r, lags=10), rtol=1e-10)
 
 
@@ -240,32 +240,41 @@ def test_morelli_corrects_coloured_residuals():
     assert np.all(mo > 1.6 * cr)
 
 
-def direct_middle(J, r, segments, lags, dof_scale):
-    """Σ_i Σ_j J_iᵀ R(i - j) J_j per segment, R the Bartlett-tapered biased autocorrelation."""
+def direct_middle(J, r, channels, lags, dof_scale):
+    """Σ_i Σ_j J_iᵀ R(i - j) J_j, R(k) the channels' Bartlett-tapered biased covariance matrix
+    at lag k (Morelli & Klein's multi-output form), J_i ``[channels, P]`` the rows of time i."""
     p = J.shape[1]
+    length = r.size // channels
+    rs, Js = r.reshape(channels, length), J.reshape(channels, length, p)
     middle = np.zeros((p, p))
-    start = 0
-    for length in segments:
-        rs, Js = r[start:start + length], J[start:start + length]
-        start += length
-        R = np.array([rs[:length - k] @ rs[k:] for k in range(length)]) / length
-        R *= np.clip(1.0 - np.arange(length) / lags, 0.0, None) * dof_scale
-        for i in range(length):
-            for j in range(length):
-                middle += R[abs(i - j)] * np.outer(Js[i], Js[j])
+    for c in range(channels):
+        for d in range(channels):
+            for i in range(length):
+                for j in range(length):
+                    k = i - j  # R_cd(k) = Σ_t r_c,t+k r_d,t / N
+                    t = np.arange(max(0, -k), min(length, length - k))
+                    R = rs[c, t + k] @ rs[d, t] / length * max(0.0, 1.0 - abs(k) / lags) * dof_scale
+                    middle += R * np.outer(Js[c, i], Js[d, j])
     return middle
 
 
-@pytest.mark.parametrize("segments, lags", [([70], 12), ([40, 30], 8), ([70], 200)])
-def test_morelli_equals_the_direct_double_sum(segments, lags):
+@pytest.mark.parametrize("channels, lags", [(1, 12), (2, 8), (1, 200)])
+def test_morelli_equals_the_direct_double_sum(channels, lags):
     rng = np.random.default_rng(3)
-    m, p = sum(segments), 3
+    m, p = 70, 3
     J = rng.standard_normal((m, p))
     r = scipy.signal.lfilter([1.0], [1.0, -0.6], rng.standard_normal(m))
+    if channels == 2:  # one noise in both channels (a closed loop's output and error): cross-correlated
+        r[35:] = 0.5 * r[:35] + 0.3 * np.roll(r[:35], 2)
     inverse = np.linalg.inv(J.T @ J)
-    expected = inverse @ direct_middle(J, r, segments, lags, m / (m - p)) @ inverse
-    got = _uncertainty.morelli(J, r, segments=segments, lags=lags)
+    expected = inverse @ direct_middle(J, r, channels, lags, m / (m - p)) @ inverse
+    got = _uncertainty.morelli(J, r, channels=channels, lags=lags)
     np.testing.assert_allclose(got, expected, rtol=1e-10, atol=1e-14)
+    if channels == 2:  # the cross terms matter here: without them (each channel alone) it differs
+        alone = sum(inverse @ direct_middle(np.where(np.arange(m)[:, None] // 35 == c, J, 0.0),
+                                            np.where(np.arange(m) // 35 == c, r, 0.0), 2, lags, m / (m - p))
+                    @ inverse for c in range(2))
+        assert np.max(np.abs(got - alone)) > 0.05 * np.max(np.abs(got))
 
 
 def test_default_lags_and_correlation():
@@ -276,6 +285,10 @@ def test_default_lags_and_correlation():
     with np.errstate(invalid="ignore"):
         bad = _uncertainty.correlation([[0.0, 0.0], [0.0, 1.0]])
     assert np.isnan(bad[0, 0]) and bad[1, 1] == 1.0
+    # a variance of 0 with a covariance beside it gave ±inf; an infinite variance, 0
+    for covariance in ([[0.0, 1e-30], [1e-30, 1.0]], [[np.inf, np.nan], [np.nan, 1.0]]):
+        undefined = _uncertainty.correlation(covariance)
+        assert np.isnan(undefined[0]).all() and np.isnan(undefined[:, 0]).all() and undefined[1, 1] == 1.0
 
 
 def test_ljung_box_has_its_chi2_law_on_white_noise_and_rejects_ar1():
@@ -298,6 +311,12 @@ def test_ljung_box_has_its_chi2_law_on_white_noise_and_rejects_ar1():
     assert abs(np.mean(np.array(fitted) < 0.05) - 0.05) < 4.4 * np.sqrt(0.05 * 0.95 / len(fitted))
     assert np.isnan(_uncertainty.ljung_box(np.ones(100), lags=20))  # no variance: no test
     assert np.isnan(_uncertainty.ljung_box(white[0, :20], lags=20))  # too short
+    # a noise model of 20 parameters left the 20-lag test no degrees of freedom (NaN): the lags double
+    assert [_uncertainty.whiteness_lags(k) for k in (0, 2, 10, 20)] == [20, 20, 20, 40]
+    x = white[0] - white[0].mean()
+    rho = np.array([x[:-k] @ x[k:] for k in range(1, 41)]) / (x @ x)
+    q = x.size * (x.size + 2) * np.sum(rho**2 / (x.size - np.arange(1, 41)))
+    assert _uncertainty.ljung_box(white[0], lags=40, fitted=20) == pytest.approx(scipy.stats.chi2.sf(q, 20), rel=1e-9)
 
 
 def test_input_independence_has_its_chi2_law_and_rejects_an_input_left_in_the_errors():

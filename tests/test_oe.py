@@ -213,6 +213,66 @@ def test_delay_identifiability_flag():
     assert not np.any(fit.delay_identifiable)
 
 
+def test_a_delay_pinned_at_zero_keeps_its_standard_error():
+    # tau -> 0 (the truth here) underflows the softplus transform: dtau/dz ~ 1e-20, so the z
+    # column of the Jacobian vanished and the pseudo-inverse gave tau a standard error of exactly
+    # 0. The reference: Gauss-Newton in (wc, tau, constant) on the analytic output wc/s e^{-tau s} u
+    # at the fitted values, its derivatives written by hand
+    from pvid_jax.runs import stack_runs
+
+    seeds = [4, 5, 6, 7]
+    clean = crossover_runs(2.0, 0.0, seeds=seeds)
+    rng = np.random.default_rng(0)
+    n = clean.n_samples
+    runs = stack_runs([{"input": clean.input[i], "output": clean.output[i] + 0.3 * rng.standard_normal(n)}
+                       for i in range(len(seeds))], dt=DT, names=[str(s) for s in seeds], conditions=["a"] * 4)
+    fit = fit_oe(runs, model="crossover", starts=2, noise_model=None)
+    assert fit.tau[0] < 1e-15 and np.all(fit.tau < DT / 10)  # run 0 pinned, the others near 0
+    t = np.arange(n) * DT
+    used = (np.arange(n) >= fit.settings["burn_in_samples"]) & (np.arange(n) < n - 2)  # the cubic hold's look-ahead
+    omega = np.array([0.3, 0.8, 1.7, 3.1, 5.3])
+    for i, seed in enumerate(seeds):
+        draw = np.random.default_rng(seed)
+        amplitude, phase = draw.uniform(0.5, 1.0, omega.size), draw.uniform(0, 2 * np.pi, omega.size)
+        wc, tau = fit.params["wc"][i], fit.tau[i]
+        angle = omega[:, None] * (t - tau) + phase[:, None]
+        shape = np.sum((-amplitude / omega)[:, None] * np.cos(angle), axis=0)
+        J = np.column_stack([shape, -wc * np.sum(amplitude[:, None] * np.sin(angle), axis=0), np.ones(n)])[used]
+        y = runs.output[i, used] - wc * shape[used]
+        residual = y - np.mean(y)
+        s2 = residual @ residual / (used.sum() - 4)
+        reference = np.sqrt(np.diag(s2 * np.linalg.inv(J.T @ J)))[:2]
+        np.testing.assert_allclose([fit.stderr_cramer_rao["wc"][i], fit.stderr_cramer_rao["tau"][i]], reference,
+                                   rtol=1e-3)
+    assert np.all(np.isfinite(fit.correlation)) and not np.any(fit.delay_identifiable)  # tau < dt/10
+    assert np.all(np.isfinite(fit.crossover()["phase_margin_deg_stderr"]))
+
+
+def test_a_parameter_whose_transform_underflowed_gets_an_infinite_variance():
+    # theta_2 pinned exactly (its dtheta/dz 0: zeta = exp(...) underflowed), theta_1 nearly
+    # (1e-30): the others' covariance is that of the Jacobian over theta itself without
+    # theta_2's column, theta_2's variance inf, and the delta method through it inf
+    from pvid_jax.oe import _physical_covariances, _propagated_variance
+
+    rng = np.random.default_rng(2)
+    J_theta = rng.standard_normal((200, 3))
+    residual = rng.standard_normal(200)
+    T = np.diag([2.0, 1e-30, 0.0])
+    cr, mo = _physical_covariances(J_theta @ T, residual, T, channels=1, n_linear=0, n_residuals=200)
+    kept = J_theta[:, :2]
+    s2 = residual @ residual / (200 - 3)
+    np.testing.assert_allclose(cr[:2, :2], s2 * np.linalg.inv(kept.T @ kept), rtol=1e-10)
+    assert cr[2, 2] == np.inf and np.isnan(cr[2, :2]).all() and np.isnan(cr[:2, 2]).all()
+    assert mo[2, 2] == np.inf and np.all(np.isfinite(mo[:2, :2]))
+    g = np.array([[1.0, -1.0, 0.0], [1.0, 0.0, 1e-9]])
+    variance = _propagated_variance(g, np.stack([cr, cr]))
+    assert variance[0] == pytest.approx(cr[0, 0] + cr[1, 1] - 2 * cr[0, 1], rel=1e-12) and variance[1] == np.inf
+    # a regular T: T Cov_z T^T, the covariance over theta as well
+    T = np.array([[2.0, 0.0, 0.0], [0.0, 0.5, 0.3], [0.0, -0.2, 0.7]])
+    cr, _ = _physical_covariances(J_theta @ T, residual, T, channels=1, n_linear=0, n_residuals=200)
+    np.testing.assert_allclose(cr, s2 * np.linalg.inv(J_theta.T @ J_theta), rtol=1e-10)
+
+
 @pytest.mark.parametrize("order", [2, 6])
 def test_pade_phase_error_is_the_continuous_phase_of_python_controls_pade(order):
     # The check that a closed-loop delay is still a delay: the unwrapped phase of python-control's
@@ -252,6 +312,14 @@ def test_dict_start_errors_name_the_parameter(init, message):
     runs = synthetic.seed_loop(n_runs=2)
     with pytest.raises(ValueError, match=message):
         fit_oe(runs, model="crossover-nm", init=init)
+
+
+def test_a_dict_start_for_a_model_without_a_delay_is_not_told_of_start_delays():
+    from pvid_jax.models import rational_model
+
+    with pytest.raises(ValueError, match=r"\(it has no delay\); .*not parameters of the model \['tau'\]"):
+        fit_oe(synthetic.seed_loop(), model=rational_model(0, 0, integrator=True, delay=False),
+               init={"K": 2.0, "tau": 0.1})
 
 
 @pytest.mark.parametrize("burn_in, flagged", [(0.5, True), (1.5, False)])
