@@ -11,13 +11,12 @@ parameters (the Jacobian of one Levenberg-Marquardt step), and checked against t
 ``scipy.signal.dlsim`` of the same discrete system, one lane after another.
 
 Each method runs in its own subprocess with a time limit (jaxlib 0.10's batched CPU FFT can
-hang; a method that does is printed as a timeout). Ends with one JSON line.
+hang; a method that does is printed as a timeout). Ends with one JSON line, with the machine
+and the versions.
 """
 
 import argparse
 import json
-import os
-import platform
 import statistics
 import subprocess
 import sys
@@ -26,10 +25,9 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
-import scipy
+from _machine import describe, machine
 from scipy import signal
 
-import pvid_jax
 from pvid_jax import delay, oe, synthetic
 
 METHODS = ("scan", "associative", "blocked", "fft")
@@ -59,9 +57,10 @@ def _one(method, n_samples, lanes, repeats):
         A_, B_, C_ = (jnp.asarray(v) for v in (A, B, C))
 
         def output(theta, u_lane):
-            # theta: the six directions of the tangents (time scale, gains, delay, direct term)
-            disc = delay.discretize(A_ * jnp.exp(theta[0]), B_ * jnp.exp(theta[1]), C_ * jnp.exp(theta[2]),
-                                    D + theta[3], tau + theta[4] + theta[5], dt=dt, method="cubic")
+            # theta: six distinct directions (time scale, gains, direct term, delay, a shift of the poles)
+            shifted = A_ * jnp.exp(theta[0]) + theta[5] * jnp.eye(A_.shape[0])
+            disc = delay.discretize(shifted, B_ * jnp.exp(theta[1]), C_ * jnp.exp(theta[2]),
+                                    D + theta[3], tau + theta[4], dt=dt, method="cubic")
             return delay.forced_response(disc, u_lane, propagation=method)
 
         def with_tangents(u_lane):
@@ -114,9 +113,8 @@ def main():
         print(json.dumps(_one(args.one[0], n_samples, lanes, args.repeats)))
         return
 
-    print(f"machine: {platform.machine()} {platform.processor() or ''} cores={os.cpu_count()} "
-          f"python {platform.python_version()} jax {jax.__version__} numpy {np.__version__} scipy {scipy.__version__} "
-          f"pvid_jax {pvid_jax.__version__}")
+    record = machine()
+    print(describe(record))
     print(f"tangents: {TANGENTS} forward-mode directions; error: max |y - dlsim| / max |dlsim|")
     print(f"{'method':>12} {'samples':>8} {'lanes':>5} {'output':>10} {'+tangents':>10} {'compile':>8} {'dlsim peer':>10} "
           f"{'peer/output':>11} {'error':>9}")
@@ -134,7 +132,9 @@ def main():
                 rows.append(row)
                 continue
             except subprocess.CalledProcessError as error:
-                row = {"method": method, "samples": n_samples, "error": error.stderr.strip().splitlines()[-1]}
+                last = error.stderr.strip().splitlines()  # empty when the child was killed (memory, signal)
+                row = {"method": method, "samples": n_samples,
+                       "error": last[-1] if last else f"exit status {error.returncode}, no message"}
                 print(f"{method:>12} {n_samples:>8}   failed: {row['error']}")
                 rows.append(row)
                 continue
@@ -142,7 +142,7 @@ def main():
             print(f"{method:>12} {n_samples:>8} {row['lanes']:>5} {row['primal_s'] * 1e3:>8.1f}ms {row['tangents_s'] * 1e3:>8.1f}ms "
                   f"{row['tangents_compile_s']:>7.1f}s {row['peer_s'] * 1e3:>8.0f}ms "
                   f"{row['peer_s'] / row['primal_s']:>11.1f} {row['max_error']:>9.1e}", flush=True)
-    print(json.dumps({"tangents": TANGENTS, "rows": rows}))
+    print(json.dumps({"tangents": TANGENTS, "rows": rows, "machine": record}))
 
 
 if __name__ == "__main__":

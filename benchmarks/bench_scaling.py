@@ -8,24 +8,27 @@ hold, ARX start. Each axis is varied from the base point (43 runs, 1026 samples,
     python benchmarks/bench_scaling.py [--runs 1,43,430,4300] [--samples 1026,10000,100000]
                                        [--starts 1,8,32] [--base-runs 43] [--point-timeout S]
 
---once fits each point once (its time then includes compilation), for the largest points.
+--once fits each point once, for the largest points: its time (first_call_s) then includes
+compilation, and no ratios are taken from such times.
 --base-runs sets the runs of the base point from which the samples and starts axes are varied
 (1: the samples axis for one run, minutes instead of hours on a small machine).
 
 A point that exceeds --point-timeout (s) is reported as such, never left out. Ends with one
-JSON line. Long records are fitted with fewer lanes per group (pvid_jax.oe.lane_chunk), so
-memory stays bounded as samples grow.
+JSON line, with the machine and the versions. Long records are fitted with fewer lanes per group
+(pvid_jax.oe.lane_chunk, reported per point as lanes_per_group), so memory stays bounded as
+samples grow. Peak memory is the point's process peak (ru_maxrss, host memory: both data sets
+and the fit).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import subprocess
 import sys
 import textwrap
+
+from _machine import describe, machine
 
 BASE = {"runs": 43, "samples": 1026, "starts": 8}
 
@@ -33,21 +36,28 @@ CHILD = textwrap.dedent(
     """
     import json, resource, sys, time
     import numpy as np
-    from pvid_jax import fit_oe, synthetic
+    from pvid_jax import fit_oe, oe, synthetic
     runs, samples, starts, once = (int(v) for v in sys.argv[1:5])
     n_3g = max(1, round(runs * 33 / 43))
     fine = 50 if samples <= 2000 else 10
     def data(seed):
         return synthetic.campaign(seed=seed, n_3g=n_3g, n_level=runs - n_3g, duration=samples * synthetic.DT, fine=fine)
+    def timed(runs_):
+        t0 = time.perf_counter()
+        fit = fit_oe(runs_, model="precision-k/s", starts=starts, noise_model=None)
+        return fit, time.perf_counter() - t0
     second = data(0)
     if not once:
         first = data(1)
-        t0 = time.perf_counter(); fit_oe(first, model="precision-k/s", starts=starts, noise_model=None); first_s = time.perf_counter() - t0
-    t0 = time.perf_counter(); fit = fit_oe(second, model="precision-k/s", starts=starts, noise_model=None); steady_s = time.perf_counter() - t0
+        _, first_s = timed(first)
+    fit, seconds = timed(second)
+    # compilation: the first call less a repeat on the same data (the same steps, nothing compiled)
+    compile_s = None if once else max(first_s - timed(first)[1], 0.0)
     truth = np.array([t["wc"] for t in second.truth])
     err = 100 * np.abs(fit.crossover()["wc"] / truth - 1)
-    print(json.dumps({"steady_s": steady_s, "compile_s": None if once else max(first_s - steady_s, 0.0),
+    print(json.dumps({"first_call_s" if once else "steady_s": seconds, "compile_s": compile_s,
                       "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+                      "lanes_per_group": oe.lane_chunk(samples),
                       "converged": int(fit.converged.sum()), "wc_err_median": float(np.nanmedian(err))}))
     """
 )
@@ -82,15 +92,8 @@ def main():
     args = parser.parse_args()
     base = dict(BASE, runs=args.base_runs)
 
-    import jax
-    import numpy as np
-    import scipy
-
-    import pvid_jax
-
-    print(f"machine: {platform.machine()} {platform.processor() or ''} cores={os.cpu_count()} "
-          f"python {platform.python_version()} jax {jax.__version__} numpy {np.__version__} scipy {scipy.__version__} "
-          f"pvid_jax {pvid_jax.__version__} device {jax.devices()[0]}")
+    record = machine()
+    print(describe(record))
     points = []
     for axis in ("runs", "samples", "starts"):
         for value in getattr(args, axis):
@@ -99,17 +102,19 @@ def main():
                 continue
             result = _point(shape["runs"], shape["samples"], shape["starts"], args.point_timeout, args.once)
             points.append({"axis": axis, "shape": shape, **result})
-            steady = f"{result['steady_s']:9.2f}" if result["status"] == "ok" else "        -"
+            seconds = result.get("first_call_s", result.get("steady_s"))
+            steady = f"{seconds:9.2f}" if result["status"] == "ok" else "        -"
             compile_s = "       -" if result.get("compile_s") is None else f"{result['compile_s']:8.1f}"
-            extra = (f"{compile_s} {result['peak_rss_mb']:9.0f} {result['converged']:5d}"
+            extra = (f"{compile_s} {result['peak_rss_mb']:9.0f} {result['converged']:5d} {result['lanes_per_group']:3d}"
                      if result["status"] == "ok" else f"  {result['status']}")
+            label = "first_call_s" if args.once else "steady_s"
             print(f"{axis:8s} runs={shape['runs']:5d} samples={shape['samples']:6d} starts={shape['starts']:3d} "
-                  f"steady_s={steady} compile_s/peak_MB/converged={extra}", flush=True)
+                  f"{label}={steady} compile_s/peak_MB/converged/lanes={extra}", flush=True)
 
     def steady(**shape):
         for p in points:
             if p["shape"] == dict(base, **shape) and p["status"] == "ok":
-                return p["steady_s"]
+                return p.get("steady_s")  # none for --once points: a first call is no steady state
         return None
 
     ratios = {}
@@ -117,7 +122,7 @@ def main():
                          "samples_100000_over_10000": ({"samples": 100000}, {"samples": 10000})}.items():
         top, bottom = steady(**a), steady(**b)
         ratios[name] = None if top is None or bottom is None else top / bottom
-    print(json.dumps({"base": base, "points": points, "ratios": ratios, "jax": jax.__version__, "cores": os.cpu_count()}))
+    print(json.dumps({"base": base, "points": points, "ratios": ratios, "once": bool(args.once), "machine": record}))
 
 
 if __name__ == "__main__":

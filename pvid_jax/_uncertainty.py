@@ -32,6 +32,9 @@ WHITENESS_LAGS = 20
 """Lags of the residual analysis' Ljung-Box test (MATLAB's ``resid`` plots 25); twice the
 noise model's parameters where that is more (see :func:`whiteness_lags`)."""
 
+RCOND = 1e-15
+"""Relative cutoff of the pseudo-inverse of JᵀJ (NumPy's default), and of :func:`undetermined`."""
+
 NULL_SHARE = 1e-12
 """A parameter whose squared share in the null space of JᵀJ exceeds this is undetermined
 (:func:`undetermined`); rounding leaves the others about 1e-30."""
@@ -110,7 +113,7 @@ def cramer_rao(jacobian, residual, *, n_linear: int = 0, n_residuals: int | None
     dof = max(m - p - n_linear, 1)
     variance = float(r @ r) / dof
     information = J.T @ J
-    return variance * np.linalg.pinv(information, hermitian=True), variance
+    return variance * np.linalg.pinv(information, rtol=RCOND, hermitian=True), variance
 
 
 def profiled_log_likelihood(variance, n):
@@ -164,7 +167,7 @@ def morelli(jacobian, residual, *, channels: int = 1, lags: int | None = None, n
     length = m // channels
     rs, Js = r.reshape(channels, length), J.reshape(channels, length, p)
     information = J.T @ J
-    inverse = np.linalg.pinv(information, hermitian=True)
+    inverse = np.linalg.pinv(information, rtol=RCOND, hermitian=True)
     fitted = m if n_residuals is None else int(n_residuals)
     dof_scale = fitted / max(fitted - p - n_linear, 1)
     used = max(int(np.max(np.count_nonzero(rs, axis=1))), 1)  # zero-weighted samples carry r = 0 exactly
@@ -192,8 +195,7 @@ def undetermined(jacobian) -> np.ndarray:
     variance is infinite, where the pseudo-inverse would put 0."""
     J = np.asarray(jacobian, float)
     eigenvalues, vectors = np.linalg.eigh(J.T @ J)
-    cutoff = J.shape[1] * np.finfo(float).eps * max(float(eigenvalues[-1]), 0.0)
-    null = vectors[:, eigenvalues <= cutoff]
+    null = vectors[:, np.abs(eigenvalues) <= RCOND * np.max(np.abs(eigenvalues))]
     return np.sum(null**2, axis=1) > NULL_SHARE
 
 

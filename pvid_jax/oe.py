@@ -1574,10 +1574,16 @@ class OEFit:
         stderr: name -> ``[runs]`` standard errors with Morelli's correction for coloured
             residuals (the reported default; with a plant in closed loop over both channels,
             their cross-correlation included); stderr_cramer_rao: the uncorrected bounds. A
-            parameter at its transform's limit (zeta or tau near 0) gets the bound over the
-            parameter itself; inf where the data do not fix it (its transform underflowed).
-        covariance, covariance_cramer_rao: ``[runs, P, P]`` over ``model.param_names``.
-        correlation: ``[runs, P, P]`` parameter correlations (from ``covariance``).
+            delay or a positive parameter driven to ~0 (its transform at its limit) gets the
+            bound over the parameter itself; inf where the data do not fix it (its transform
+            underflowed to 0, a (wn, zeta) section at its limit, or a valley such as Kp, TL and
+            TI large together).
+        covariance, covariance_cramer_rao: ``[runs, P, P]`` over ``model.param_names``, the
+            pseudo-inverse's: conditional on the directions the data do not fix (0 there, so
+            the errors :meth:`crossover` and :meth:`bode` propagate are conditional on them
+            too; the parameters with a share in them have stderr inf).
+        correlation: ``[runs, P, P]`` parameter correlations (from ``covariance``; NaN in the
+            rows of a parameter with stderr inf).
         delay_identifiable: ``[runs]`` False where |corr(tau, other)| > 0.95,
             stderr(tau) > 0.5·tau (or is not finite), or tau < dt/10 (driven to its lower
             bound, zero). A correlation with a parameter of infinite variance is undefined and
@@ -1679,7 +1685,7 @@ class OEFit:
             response = response * _plant_response(self.plant, omega)[None]
             phase = phase + _plant_phase(self.plant, omega)[None]
         cov = self.covariance if corrected else self.covariance_cramer_rao
-        spread = lambda g: np.sqrt(_propagated_variance(g, cov[:, None]))
+        spread = lambda g: np.sqrt(np.clip(np.einsum("rfa,rab,rfb->rf", g, cov, g), 0, None))
         return {"omega": omega, "magnitude_db": 20.0 * np.log10(np.abs(response)), "phase_deg": np.degrees(phase),
                 "magnitude_db_stderr": 20.0 / np.log(10.0) * spread(jacobian.real),
                 "phase_deg_stderr": np.degrees(spread(jacobian.imag))}
@@ -1706,21 +1712,10 @@ class OEFit:
         cov = self.covariance if corrected else self.covariance_cramer_rao
         out = dict(values)
         for key, grad in (("wc", dwc), ("phase_margin_deg", dpm_deg), ("tau_e", dtau_e)):
-            out[f"{key}_stderr"] = np.where(np.isfinite(wc), np.sqrt(_propagated_variance(grad, cov)), np.nan)
+            var = np.einsum("ra,rab,rb->r", grad, cov, grad)
+            out[f"{key}_stderr"] = np.where(np.isfinite(wc), np.sqrt(np.clip(var, 0, None)), np.nan)
         out["in_band"] = _in_band(self.model, wc)
         return out
-
-
-def _propagated_variance(g, cov):
-    """gᵀ·cov·g over the last axis (delta method), ``g [..., P]``, ``cov [..., P, P]``
-    broadcasting: inf where g leans on a parameter of infinite variance (one the data do not
-    fix), NaN where the covariance is unknown."""
-    variance = np.diagonal(cov, axis1=-2, axis2=-1)
-    infinite = np.isinf(variance)
-    pair = infinite[..., :, None] | infinite[..., None, :]
-    finite = np.clip(np.einsum("...a,...ab,...b->...", g, np.where(pair, 0.0, cov), g), 0, None)
-    leans = np.any(infinite & (g != 0), axis=-1)
-    return np.where(leans, np.inf, finite)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -2028,33 +2023,33 @@ def _best_starts(cfg: _Config, z, cost, code, burn_in: float):
     return best, code, finite & (code == _RESULT_NAMES.index("successful"))
 
 
-def _physical_covariances(J, residual, T, *, channels, n_linear, n_residuals):
+def _physical_covariances(J, residual, T, *, pairs=(), channels, n_linear, n_residuals):
     """(Cramér-Rao, Morelli) covariances ``[P, P]`` of the model's physical parameters from the
-    Jacobian ``J`` over z (the model's P, then the noise model's) and dθ/dz ``T``.
+    Jacobian ``J`` over z (the model's P, then the noise model's) and dθ/dz ``T``, T·Cov_z·Tᵀ,
+    and ``[P]`` which parameters the data do not fix.
 
-    T·Cov_z·Tᵀ, unless some z is undetermined: a parameter at its transform's limit (ζ or τ
-    driven to 0) leaves its z column near 0, and the pseudo-inverse then gives it variance 0.
-    Then the Jacobian is taken over θ itself (J·T⁺, the same covariance where T is regular),
-    and what the data still do not fix, such as a parameter whose transform has underflowed
-    (T's row 0), gets variance inf, its covariances NaN."""
+    A parameter pinned at its transform's limit (τ through softplus, or a positive parameter
+    through exp, driven to ~0) has a z column that vanishes with dθ/dz, and the pseudo-inverse
+    would give it variance 0 although the data bound it. Such a column (at most sqrt(RCOND)
+    of the largest, the parameter alone in its block of T) is taken over θ itself,
+    J[:, k] / T[k, k], exact to rounding. The (wn, zeta) pairs (indices ``pairs``) stay in z:
+    their coordinates mix, and a row of T near 0 there leaves nothing to recover. Directions
+    the data still do not fix keep the pseudo-inverse's 0 (the covariance is conditional on
+    them); the parameters with a share in them are returned as undetermined."""
     P = T.shape[0]
     fit = dict(n_linear=n_linear, n_residuals=n_residuals)
-    if not _uncertainty.undetermined(J)[:P].any():
-        cr, _ = _uncertainty.cramer_rao(J, residual, **fit)
-        mo = _uncertainty.morelli(J, residual, channels=channels, **fit)
-        return T @ cr[:P, :P] @ T.T, T @ mo[:P, :P] @ T.T
-    rows = np.max(np.abs(T), axis=1)
-    rows = np.where(rows > 0, rows, 1.0)  # scaled by rows: a tiny dθ/dz is not cut off against the others
-    J = np.concatenate([J[:, :P] @ np.linalg.pinv(T / rows[:, None]) / rows[None, :], J[:, P:]], axis=1)
-    bad = _uncertainty.undetermined(J)[:P]
-    out = []
-    for cov in (_uncertainty.cramer_rao(J, residual, **fit)[0],
-                _uncertainty.morelli(J, residual, channels=channels, **fit)):
-        cov = cov[:P, :P].copy()
-        cov[bad, :] = cov[:, bad] = np.nan
-        cov[bad, bad] = np.inf
-        out.append(cov)
-    return tuple(out)
+    columns = np.linalg.norm(J[:, :P], axis=0)
+    paired = np.zeros(P, bool)
+    paired[[k for pair in pairs for k in pair]] = True
+    pinned = (columns <= np.sqrt(_uncertainty.RCOND) * np.max(columns)) & ~paired & (np.diagonal(T) != 0)
+    M = T.copy()  # from the coordinates used to θ
+    if pinned.any():
+        J = J.copy()
+        J[:, np.flatnonzero(pinned)] /= np.diagonal(T)[pinned]
+        M[:, pinned] = np.eye(P)[:, pinned]
+    cr, _ = _uncertainty.cramer_rao(J, residual, **fit)
+    mo = _uncertainty.morelli(J, residual, channels=channels, **fit)
+    return M @ cr[:P, :P] @ M.T, M @ mo[:P, :P] @ M.T, _uncertainty.undetermined(J)[:P]
 
 
 def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs, start_converged, start_steps, delays,
@@ -2070,6 +2065,7 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
     n_linear = beta.shape[1]
     cov = np.full((n_runs, P, P), np.nan)
     cov_cr = np.full((n_runs, P, P), np.nan)
+    undetermined = np.zeros((n_runs, P), bool)
     variance = np.full(n_runs, np.nan)
     vaf = np.full(n_runs, np.nan)
     r2 = np.full(n_runs, np.nan)
@@ -2077,13 +2073,14 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
     independence_p = np.full(n_runs, np.nan)
     log_likelihood = np.full(n_runs, np.nan)
     n_used = weight.sum(-1)
+    pairs = [(model.param_names.index(wn), model.param_names.index(zeta)) for wn, zeta in model.second_order_pairs]
     for i in range(n_runs):
         J = jac_z[i]
         if not np.all(np.isfinite(J)) or not np.all(np.isfinite(residual[i])):
             continue
         fitted = int(round(channels * n_used[i]))  # not the padding and burn-in rows
-        cov_cr[i], cov[i] = _physical_covariances(J, residual[i], transform[i], channels=channels,
-                                                  n_linear=n_linear, n_residuals=fitted)
+        cov_cr[i], cov[i], undetermined[i] = _physical_covariances(
+            J, residual[i], transform[i], pairs=pairs, channels=channels, n_linear=n_linear, n_residuals=fitted)
         # the output channel's one-step errors, with the whole fit's dof correction
         output_errors = np.reshape(residual[i], (channels, -1))[0]
         variance[i] = (output_errors @ output_errors * fitted / max(fitted - J.shape[1] - n_linear, 1)
@@ -2101,9 +2098,11 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
         independence_p[i] = _uncertainty.input_independence(by_channel[0], data["u"][i], used,
                                                             lags=_uncertainty.WHITENESS_LAGS)
         log_likelihood[i] = _uncertainty.gaussian_log_likelihood(by_channel, n_used[i], data["scale"][i])
-    sd = np.sqrt(np.clip(np.diagonal(cov, axis1=1, axis2=2), 0, None))
-    sd_cr = np.sqrt(np.clip(np.diagonal(cov_cr, axis1=1, axis2=2), 0, None))
-    corr = np.stack([_uncertainty.correlation(c) for c in cov])
+    # a parameter the data do not fix: inf, where the covariance (conditional on it) has 0
+    sd = np.where(undetermined, np.inf, np.sqrt(np.clip(np.diagonal(cov, axis1=1, axis2=2), 0, None)))
+    sd_cr = np.where(undetermined, np.inf, np.sqrt(np.clip(np.diagonal(cov_cr, axis1=1, axis2=2), 0, None)))
+    corr = np.stack([_uncertainty.correlation(np.where(np.outer(u, u) & np.eye(P, dtype=bool), np.inf, c))
+                     for c, u in zip(cov, undetermined)])
     tau = physical["tau"] if model.delay else np.zeros(n_runs)
     if model.delay:
         t = model.param_names.index("tau")

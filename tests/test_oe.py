@@ -245,32 +245,30 @@ def test_a_delay_pinned_at_zero_keeps_its_standard_error():
         np.testing.assert_allclose([fit.stderr_cramer_rao["wc"][i], fit.stderr_cramer_rao["tau"][i]], reference,
                                    rtol=1e-3)
     assert np.all(np.isfinite(fit.correlation)) and not np.any(fit.delay_identifiable)  # tau < dt/10
-    assert np.all(np.isfinite(fit.crossover()["phase_margin_deg_stderr"]))
 
 
-def test_a_parameter_whose_transform_underflowed_gets_an_infinite_variance():
-    # theta_2 pinned exactly (its dtheta/dz 0: zeta = exp(...) underflowed), theta_1 nearly
-    # (1e-30): the others' covariance is that of the Jacobian over theta itself without
-    # theta_2's column, theta_2's variance inf, and the delta method through it inf
-    from pvid_jax.oe import _physical_covariances, _propagated_variance
+def test_a_parameter_at_its_transforms_limit_is_bounded_over_itself():
+    # theta_1 pinned (dtheta/dz 1e-30: its z column vanished, and the pseudo-inverse gave it
+    # variance 0): its column is taken over theta, so the covariance is that of the Jacobian
+    # over theta; theta_2's transform underflowed (dtheta/dz 0): nothing to recover, so it is
+    # undetermined and the covariance is conditional on it (the inverse over the others)
+    from pvid_jax.oe import _physical_covariances
 
     rng = np.random.default_rng(2)
     J_theta = rng.standard_normal((200, 3))
     residual = rng.standard_normal(200)
-    T = np.diag([2.0, 1e-30, 0.0])
-    cr, mo = _physical_covariances(J_theta @ T, residual, T, channels=1, n_linear=0, n_residuals=200)
-    kept = J_theta[:, :2]
     s2 = residual @ residual / (200 - 3)
+    T = np.diag([2.0, 1e-30, 0.0])
+    cr, mo, undetermined = _physical_covariances(J_theta @ T, residual, T, channels=1, n_linear=0, n_residuals=200)
+    kept = J_theta[:, :2]
     np.testing.assert_allclose(cr[:2, :2], s2 * np.linalg.inv(kept.T @ kept), rtol=1e-10)
-    assert cr[2, 2] == np.inf and np.isnan(cr[2, :2]).all() and np.isnan(cr[:2, 2]).all()
-    assert mo[2, 2] == np.inf and np.all(np.isfinite(mo[:2, :2]))
-    g = np.array([[1.0, -1.0, 0.0], [1.0, 0.0, 1e-9]])
-    variance = _propagated_variance(g, np.stack([cr, cr]))
-    assert variance[0] == pytest.approx(cr[0, 0] + cr[1, 1] - 2 * cr[0, 1], rel=1e-12) and variance[1] == np.inf
-    # a regular T: T Cov_z T^T, the covariance over theta as well
+    assert np.all(cr[2] == 0) and np.all(mo[2] == 0) and undetermined.tolist() == [False, False, True]
+    # a (wn, zeta)-like pair with a regular block: T Cov_z T^T, the covariance over theta
     T = np.array([[2.0, 0.0, 0.0], [0.0, 0.5, 0.3], [0.0, -0.2, 0.7]])
-    cr, _ = _physical_covariances(J_theta @ T, residual, T, channels=1, n_linear=0, n_residuals=200)
+    cr, _, undetermined = _physical_covariances(J_theta @ T, residual, T, pairs=[(1, 2)], channels=1, n_linear=0,
+                                                n_residuals=200)
     np.testing.assert_allclose(cr, s2 * np.linalg.inv(J_theta.T @ J_theta), rtol=1e-10)
+    assert not undetermined.any()
 
 
 @pytest.mark.parametrize("order", [2, 6])

@@ -124,6 +124,11 @@ def test_campaign_default_beats_arx8():
     arx_error = np.abs(_crossover_error(fit_arx(runs, entry=8).crossover()["wc"], runs))
     assert np.median(error) <= np.median(arx_error)
     assert np.percentile(error, 90) <= np.percentile(arx_error, 90)
+    # invariants of the standard errors: none is exactly 0 (a parameter pinned at its
+    # transform's limit once got 0), and a parameter whose transform underflowed is not fixed
+    values = np.stack([fit.params[n] for n in fit.model.param_names])
+    stderr = np.stack([fit.stderr[n] for n in fit.model.param_names])
+    assert np.all(stderr > 0) and np.all(np.isinf(stderr[values == 0]))
 
 
 def test_light_campaign_meets_the_aim():
