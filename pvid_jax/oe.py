@@ -2023,6 +2023,11 @@ def _best_starts(cfg: _Config, z, cost, code, burn_in: float):
     return best, code, finite & (code == _RESULT_NAMES.index("successful"))
 
 
+PINNED_COLUMN = 1e-4
+"""A parameter undetermined over z whose z column is at most this share of the largest is
+pinned at its transform's limit (a valley's columns are O(1), only collinear)."""
+
+
 def _physical_covariances(J, residual, T, *, pairs=(), channels, n_linear, n_residuals):
     """(Cramér-Rao, Morelli) covariances ``[P, P]`` of the model's physical parameters from the
     Jacobian ``J`` over z (the model's P, then the noise model's) and dθ/dz ``T``, T·Cov_z·Tᵀ,
@@ -2030,9 +2035,9 @@ def _physical_covariances(J, residual, T, *, pairs=(), channels, n_linear, n_res
 
     A parameter pinned at its transform's limit (τ through softplus, or a positive parameter
     through exp, driven to ~0) has a z column that vanishes with dθ/dz, and the pseudo-inverse
-    would give it variance 0 although the data bound it. Such a column (at most sqrt(RCOND)
-    of the largest, the parameter alone in its block of T) is taken over θ itself,
-    J[:, k] / T[k, k], exact to rounding. The (wn, zeta) pairs (indices ``pairs``) stay in z:
+    would give it variance 0 although the data bound it. Such a column (undetermined, at most
+    PINNED_COLUMN of the largest, the parameter alone in its block of T) is taken over θ
+    itself (J[:, k] / T[k, k], rescaled), exact to rounding. The (wn, zeta) pairs (indices ``pairs``) stay in z:
     their coordinates mix, and a row of T near 0 there leaves nothing to recover. Directions
     the data still do not fix keep the pseudo-inverse's 0 (the covariance is conditional on
     them); the parameters with a share in them are returned as undetermined."""
@@ -2041,12 +2046,18 @@ def _physical_covariances(J, residual, T, *, pairs=(), channels, n_linear, n_res
     columns = np.linalg.norm(J[:, :P], axis=0)
     paired = np.zeros(P, bool)
     paired[[k for pair in pairs for k in pair]] = True
-    pinned = (columns <= np.sqrt(_uncertainty.RCOND) * np.max(columns)) & ~paired & (np.diagonal(T) != 0)
+    # undetermined over z because its own column is small (not a valley, whose columns are O(1))
+    pinned = (_uncertainty.undetermined(J)[:P] & (columns <= PINNED_COLUMN * np.max(columns)) & ~paired
+              & (np.diagonal(T) != 0) & (columns > 0))
     M = T.copy()  # from the coordinates used to θ
     if pinned.any():
+        # over θ_k, rescaled to the largest column's norm (u_k = θ_k·columns[k]/(|T_kk|·max)):
+        # exact, and as well scaled as the others for the pseudo-inverse's relative cutoff
+        k = np.flatnonzero(pinned)
+        factor = np.max(columns) / columns[k]  # dz/du
         J = J.copy()
-        J[:, np.flatnonzero(pinned)] /= np.diagonal(T)[pinned]
-        M[:, pinned] = np.eye(P)[:, pinned]
+        J[:, k] *= factor
+        M[:, k] = np.eye(P)[:, k] * (np.diagonal(T)[k] * factor)  # dθ/du
     cr, _ = _uncertainty.cramer_rao(J, residual, **fit)
     mo = _uncertainty.morelli(J, residual, channels=channels, **fit)
     return M @ cr[:P, :P] @ M.T, M @ mo[:P, :P] @ M.T, _uncertainty.undetermined(J)[:P]

@@ -263,6 +263,16 @@ def test_a_parameter_at_its_transforms_limit_is_bounded_over_itself():
     kept = J_theta[:, :2]
     np.testing.assert_allclose(cr[:2, :2], s2 * np.linalg.inv(kept.T @ kept), rtol=1e-10)
     assert np.all(cr[2] == 0) and np.all(mo[2] == 0) and undetermined.tolist() == [False, False, True]
+    # a column just large enough that a valley-sized test would leave it, yet undetermined by
+    # the eigenvalue cutoff (correlated columns): a review found it reported inf, variance 1e-34
+    J_theta[:, 1] += 0.9 * J_theta[:, 0]
+    exact = s2 * np.linalg.inv(J_theta.T @ J_theta)
+    for pinned in (6.3e-8, 1e-12):
+        T = np.diag([2.0, pinned, 0.5])
+        cr, _, undetermined = _physical_covariances(J_theta @ T, residual, T, channels=1, n_linear=0,
+                                                    n_residuals=200)
+        np.testing.assert_allclose(cr, exact, rtol=1e-9)
+        assert not undetermined.any()
     # a (wn, zeta)-like pair with a regular block: T Cov_z T^T, the covariance over theta
     T = np.array([[2.0, 0.0, 0.0], [0.0, 0.5, 0.3], [0.0, -0.2, 0.7]])
     cr, _, undetermined = _physical_covariances(J_theta @ T, residual, T, pairs=[(1, 2)], channels=1, n_linear=0,
