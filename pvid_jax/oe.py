@@ -2037,8 +2037,9 @@ def _physical_covariances(J, residual, T, *, pairs=(), channels, n_linear, n_res
     through exp, driven to ~0) has a z column that vanishes with dθ/dz, and the pseudo-inverse
     would give it variance 0 although the data bound it. Such a column (undetermined, at most
     PINNED_COLUMN of the largest, the parameter alone in its block of T) is taken over θ
-    itself (J[:, k] / T[k, k], rescaled), exact to rounding. The (wn, zeta) pairs (indices ``pairs``) stay in z:
-    their coordinates mix, and a row of T near 0 there leaves nothing to recover. Directions
+    itself (J[:, k] / T[k, k], rescaled), exact to rounding. The (wn, zeta) pairs (indices
+    ``pairs``) stay in z: their coordinates mix, and a row of T near 0 there leaves nothing to
+    recover. Directions
     the data still do not fix keep the pseudo-inverse's 0 (the covariance is conditional on
     them); the parameters with a share in them are returned as undetermined."""
     P = T.shape[0]
@@ -2046,8 +2047,9 @@ def _physical_covariances(J, residual, T, *, pairs=(), channels, n_linear, n_res
     columns = np.linalg.norm(J[:, :P], axis=0)
     paired = np.zeros(P, bool)
     paired[[k for pair in pairs for k in pair]] = True
+    undetermined = _uncertainty.undetermined(J)[:P]
     # undetermined over z because its own column is small (not a valley, whose columns are O(1))
-    pinned = (_uncertainty.undetermined(J)[:P] & (columns <= PINNED_COLUMN * np.max(columns)) & ~paired
+    pinned = (undetermined & (columns <= PINNED_COLUMN * np.max(columns)) & ~paired
               & (np.diagonal(T) != 0) & (columns > 0))
     M = T.copy()  # from the coordinates used to θ
     if pinned.any():
@@ -2058,9 +2060,10 @@ def _physical_covariances(J, residual, T, *, pairs=(), channels, n_linear, n_res
         J = J.copy()
         J[:, k] *= factor
         M[:, k] = np.eye(P)[:, k] * (np.diagonal(T)[k] * factor)  # dθ/du
+        undetermined = _uncertainty.undetermined(J)[:P]
     cr, _ = _uncertainty.cramer_rao(J, residual, **fit)
     mo = _uncertainty.morelli(J, residual, channels=channels, **fit)
-    return M @ cr[:P, :P] @ M.T, M @ mo[:P, :P] @ M.T, _uncertainty.undetermined(J)[:P]
+    return M @ cr[:P, :P] @ M.T, M @ mo[:P, :P] @ M.T, undetermined
 
 
 def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs, start_converged, start_steps, delays,
@@ -2092,16 +2095,15 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
         fitted = int(round(channels * n_used[i]))  # not the padding and burn-in rows
         cov_cr[i], cov[i], undetermined[i] = _physical_covariances(
             J, residual[i], transform[i], pairs=pairs, channels=channels, n_linear=n_linear, n_residuals=fitted)
+        by_channel = np.reshape(residual[i], (channels, -1))
         # the output channel's one-step errors, with the whole fit's dof correction
-        output_errors = np.reshape(residual[i], (channels, -1))[0]
-        variance[i] = (output_errors @ output_errors * fitted / max(fitted - J.shape[1] - n_linear, 1)
+        variance[i] = (by_channel[0] @ by_channel[0] * fitted / max(fitted - J.shape[1] - n_linear, 1)
                        / n_used[i] * data["scale"][i, 0] ** 2)
         used = weight[i] > 0
         y = data["y"][i, 0, used]
         err = simulation_error[i, 0, used]
         vaf[i] = 1.0 - np.var(err) / np.var(y)
         r2[i] = 1.0 - np.sum(err**2) / np.sum(y**2)
-        by_channel = np.reshape(residual[i], (channels, -1))
         n_noise = cfg.noise[1] + cfg.noise[2]
         per_channel = [_uncertainty.ljung_box(r[used], lags=_uncertainty.whiteness_lags(n_noise), fitted=n_noise)
                        for r in by_channel]

@@ -723,7 +723,7 @@ def write_html_report(directory, *, title: str, sections: Sequence[Section], res
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     referenced = figure_names(sections)
-    missing = sorted(name for name in referenced if not (directory / name).is_file())
+    missing = [name for name in referenced if not (directory / name).is_file()]
     if missing:
         raise FileNotFoundError(f"the report names figures that are not in {directory}: {', '.join(missing)}")
     (directory / FIGURE_LIST).write_text("".join(f"{name}\n" for name in referenced))
