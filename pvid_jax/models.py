@@ -243,6 +243,7 @@ class Model:
     # -- parameters -------------------------------------------------------------------
     @property
     def n_params(self) -> int:
+        """Number of parameters (delay included)."""
         return len(self.param_names)
 
     @property
@@ -269,6 +270,7 @@ class Model:
 
     @property
     def n_integrators(self) -> int:
+        """Number of free integrators (0 or 1)."""
         return int(self.integrator)
 
     @property

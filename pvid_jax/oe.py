@@ -1434,6 +1434,7 @@ class FittedModel:
 
     @property
     def tau(self) -> float:
+        """The delay (s); 0 for a model without one."""
         return float(self.params.get("tau", 0.0))
 
     def transfer_function(self):
@@ -1640,6 +1641,7 @@ class OEFit:
 
     @property
     def n_runs(self) -> int:
+        """Number of runs fitted."""
         return self.tau.shape[0]
 
     def model_for(self, i: int) -> FittedModel:

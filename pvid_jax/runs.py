@@ -119,6 +119,7 @@ class Runs:
 
     @property
     def n_runs(self) -> int:
+        """Number of runs."""
         return self.input.shape[0]
 
     @property
