@@ -563,6 +563,33 @@ def _fourier_crossover(x, plant, primes):
     return float(np.exp(np.log(omega[k]) + fraction * np.log(omega[k + 1] / omega[k])))
 
 
+def test_the_summary_names_the_runs_whose_delay_is_not_identifiable():
+    # the cphs2017 so trials fit tau at 1e-259 to 0.1 s, with tau_e consistent at 0.65-0.81 s; the
+    # table alone read as if those delays were measured
+    from types import SimpleNamespace
+
+    from pvid_jax import cli
+
+    n = 13
+    identifiable = np.ones(n, bool)
+    identifiable[[1, 2, 4, 5, 6, 7, 8, 9, 10, 11, 12]] = False  # 11 flagged: 10 named, 1 counted
+    summary = cli.FitSummary(
+        model="precision", method="oe", param_names=["tau"], params=np.ones((n, 1)), stderr=np.zeros((n, 1)),
+        converged=np.ones(n, bool), tau=np.zeros(n), wc=np.full(n, 2.0), phase_margin_deg=np.full(n, 40.0),
+        tau_e=np.full(n, 0.3), vaf=np.full(n, 80.0), r2=np.full(n, 0.8), whiteness_p=np.full(n, 0.5),
+        independence_p=np.full(n, 0.5), omega=np.ones(1), response=np.ones((n, 1)), prediction=np.zeros((n, 4)),
+        prediction_label="", in_band=np.ones(n, bool), delay_identifiable=identifiable)
+    runs = SimpleNamespace(conditions=("",) * n, names=tuple(f"r{i}" for i in range(n)), n_runs=n, dt=0.1)
+    statistics = cli.condition_statistics(summary, runs.conditions)
+    text = cli._fit_summary_text(summary, runs, statistics, None)
+    assert "tau is not identifiable on 11 of 13 run(s)" in text
+    assert text.endswith(": r1, r2, r4, r5, r6, r7, r8, r9, r10, r11 and 1 more")
+    summary.delay_identifiable = np.ones(n, bool)
+    assert "not identifiable" not in cli._fit_summary_text(summary, runs, statistics, None)
+    summary.delay_identifiable = None  # ARX: no delay
+    assert "not identifiable" not in cli._fit_summary_text(summary, runs, statistics, None)
+
+
 @pytest.mark.parametrize("kind", ["fo", "so"])
 def test_fit_real_recordings(cphs_dir, tmp_path, kind):
     files = sorted(cphs_dir.glob(f"dp/*_{kind}_*p2a1_*.csv")) + sorted(cphs_dir.glob(f"ef/*_{kind}_*p2a1_*.csv"))
