@@ -1739,6 +1739,10 @@ def _prepare_data(runs: Runs, cfg: _Config, burn_in_samples: int):
     else:
         measured = runs.output[:, None]
         forcing = np.zeros_like(runs.input) if runs.forcing is None else runs.forcing
+    # each run's rms over a contiguous row: summed along a strided axis (a column-major batch),
+    # NumPy's order, and the last bits, depend on the batch, and along a flat valley a scale
+    # 2e-15 off took a review's run to another minimum alone than in its batch
+    measured = np.ascontiguousarray(measured)
     scale = np.sqrt(np.sum(weight[:, None] * (measured - np.sum(weight[:, None] * measured, -1, keepdims=True)
                                               / weight.sum(-1)[:, None, None]) ** 2, -1) / weight.sum(-1)[:, None])
     if np.any(~(scale > 0)):

@@ -22,7 +22,9 @@ def _samples(values, column: str) -> np.ndarray:
         raise DataError(f"{column} must hold numbers, got dtype {array.dtype}")
     if array.ndim > 2:
         raise DataError(f"{column} has shape {array.shape}; it must be [runs, samples]")
-    return np.atleast_2d(array.astype(np.float64))
+    # a copy in C order: NumPy's sums along a strided axis depend on the batch's layout in the
+    # last bits, so a run's statistics (and its fit) would differ alone and in its batch
+    return np.atleast_2d(np.array(array, dtype=np.float64, order="C"))
 
 
 def _labels(values, what: str) -> tuple:
@@ -78,7 +80,7 @@ class Runs:
             given = np.atleast_2d(np.asarray(self.mask))
             if given.dtype != bool and not (given.dtype.kind in "iu" and np.all((given == 0) | (given == 1))):
                 raise DataError(f"mask must be boolean (True on real samples), got dtype {given.dtype}")
-            mask = given.astype(bool)
+            mask = np.array(given, dtype=bool, order="C")
         if mask.shape != u.shape:
             raise DataError(f"mask has shape {mask.shape}, expected {u.shape}")
         forcing = None

@@ -420,6 +420,30 @@ def test_a_new_process_finds_every_program_in_jax_persistent_cache(tmp_path):
     np.testing.assert_allclose(json.loads(first)["wc"], 2.0, rtol=1e-3)
 
 
+def test_a_runs_scale_is_the_same_alone_and_in_any_batch_layout():
+    # A review's 20 runs of 3000 samples, given column-major: NumPy summed each run's output
+    # rms along a strided axis in an order set by the batch, 1e-16 to 3e-15 off the run alone,
+    # and along a flat valley that took run 14 to another minimum (24 residual variances apart).
+    from pvid_jax import oe
+
+    rng = np.random.default_rng(3)
+    u, y = (np.asfortranarray(rng.normal(size=(20, 3000)).cumsum(axis=1)) for _ in range(2))
+    runs = Runs(input=u, output=y, dt=0.02, names=tuple(f"r{i}" for i in range(20)), conditions=("",) * 20,
+                mask=np.asfortranarray(np.ones(u.shape, bool)))
+    assert all(v.flags.c_contiguous for v in (runs.input, runs.output, runs.mask)) and not np.shares_memory(runs.input, u)
+    cfg = oe._Config(model=get_model("crossover").sampled_at(0.02), hold="cubic", pade_order=0,
+                     noise=oe._noise.parse_noise_model(None), closed_loop=False, forcing_enters="error", plant=None,
+                     loop_pade_order=oe.LOOP_PADE_ORDER, dt=0.02, ridge=1e-9)
+    batch = oe._prepare_data(runs, cfg, 12)["scale"][:, 0]
+    for layout in (np.ascontiguousarray, np.asfortranarray):
+        strided = Runs(input=u, output=y, dt=0.02, names=runs.names, conditions=runs.conditions)
+        object.__setattr__(strided, "output", layout(y))  # the layout Runs no longer keeps
+        np.testing.assert_array_equal(oe._prepare_data(strided, cfg, 12)["scale"][:, 0], batch)
+    for i in (0, 7, 14, 19):
+        np.testing.assert_array_equal(oe._prepare_data(runs.select([i]), cfg, 12)["scale"][0, 0], batch[i])
+        assert batch[i] == pytest.approx(np.std(y[i, 12:-2]), rel=1e-13)  # the rms about the mean
+
+
 def test_a_campaign_run_alone_equals_it_in_a_batch():
     # Before: one run alone ran one-row programs, whose ARX start was 1e-14 off the batch's,
     # which the precision model's flat valleys carried to 7 % in campaign run 6's crossover.
