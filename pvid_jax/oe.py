@@ -856,7 +856,8 @@ def _plant_key(plant):
         if p.size == 0 or not np.all(np.isfinite(p)):
             raise ValueError(f"plant {name} must be finite coefficients, not all zero; got {plant!r}")
     if num.size > den.size:
-        raise ValueError(f"plant must be proper (num degree <= den degree); got num={tuple(num)}, den={tuple(den)}")
+        raise ValueError(f"plant must be proper (num degree <= den degree); got num={tuple(num.tolist())}, "
+                         f"den={tuple(den.tolist())}")
     return tuple(num.tolist()), tuple(den.tolist())
 
 
@@ -1941,8 +1942,10 @@ def fit_oe(
     burn_in_samples = int(math.ceil(burn_in / runs.dt))
     for name, length in zip(runs.names, runs.lengths):
         if length - burn_in_samples < 4 * cfg.n_params + 10:
+            parts = f"{cfg.n_model} of the model, {cfg.n_params - cfg.n_model} of the noise model"
             raise DataError(f"run {name!r}: {length} samples leave too few after a burn-in of {burn_in_samples} "
-                            f"for {cfg.n_params} parameters")
+                            f"for {cfg.n_params} parameters ({parts}); it needs at least "
+                            f"{burn_in_samples + 4 * cfg.n_params + 10}")
     data = _prepare_data(runs, cfg, burn_in_samples)
     threads = _solver_threads(threads, device_list, runs.n_runs, solver)
     if runs_per_call is None:

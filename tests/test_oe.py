@@ -1,6 +1,8 @@
 """The continuous-delay output-error estimator against simulation truth: accuracy, holds,
 solvers, starts and flags (the solver's mechanics are in test_oe_solver.py)."""
 
+import re
+
 import numpy as np
 import pytest
 import scipy.signal
@@ -395,6 +397,19 @@ def test_a_pade_delay_on_a_model_without_one_is_the_model_itself():
                                   forcing_enters="error", plant=None, loop_pade_order=6, dt=DT, ridge=1e-9)
     for plain, approximated in zip(_continuous(z, config(0)), _continuous(z, config(3))):
         np.testing.assert_array_equal(np.asarray(approximated), np.asarray(plain))
+
+
+def test_a_run_too_short_for_its_parameters_is_refused_with_the_count_it_needs():
+    # a review read "for 8 parameters" for a 6-parameter model: the noise model's two were counted unsaid
+    runs = crossover_runs(2.0, 0.2, seeds=[1, 2])
+    short = runs.between(0, 20 * runs.dt)  # 20 samples
+    burn_in = int(np.ceil((0.6 + 3 * runs.dt) / runs.dt))  # the documented default: delay_range[1] + 3 samples
+    expected = (f"run '{runs.names[0]}': 20 samples leave too few after a burn-in of {burn_in} for 4 parameters "
+                f"(2 of the model, 2 of the noise model); it needs at least {burn_in + 4 * 4 + 10}")
+    with pytest.raises(DataError, match=re.escape(expected)):
+        fit_oe(short, model="crossover", starts=2)  # wc and tau, ARMA(1,1)
+    with pytest.raises(ValueError, match=re.escape("got num=(1.0, 1.0), den=(1.0,)")):
+        fit_oe(runs, model="crossover", plant=((1, 1), (1,)))
 
 
 def test_a_run_whose_input_or_output_is_constant_is_refused_by_name():
