@@ -1526,6 +1526,16 @@ def _crossover_gradients(model: Model, params: dict, plant, wc):
     return dwc, np.degrees(dphase), dphase
 
 
+def _delta_stderr(grad, cov):
+    """sqrt(gᵀ C g) over the last axes of grad ``[..., P]`` and cov ``[..., P, P]``; NaN where
+    that sum is not positive while its terms are not all zero: the covariance's rounding, in the
+    directions along a flat valley where its entries are huge, has swamped it (a review's run
+    with Kp 1e-55 and TL 6e54 summed to -1.45 and, clipped, read 0)."""
+    terms = grad[..., :, None] * cov * grad[..., None, :]
+    var, size = np.sum(terms, axis=(-2, -1)), np.sum(np.abs(terms), axis=(-2, -1))
+    return np.where(var > 0, np.sqrt(np.abs(var)), np.where(size == 0, 0.0, np.nan))
+
+
 @dataclass(frozen=True, eq=False)
 class OEFit:
     """Output-error fits of a batch of runs (arrays over runs, best start of each run).
@@ -1688,7 +1698,7 @@ class OEFit:
             response = response * _plant_response(self.plant, omega)[None]
             phase = phase + _plant_phase(self.plant, omega)[None]
         cov = self.covariance if corrected else self.covariance_cramer_rao
-        spread = lambda g: np.sqrt(np.clip(np.einsum("rfa,rab,rfb->rf", g, cov, g), 0, None))
+        spread = lambda g: _delta_stderr(g, cov[:, None])
         return {"omega": omega, "magnitude_db": 20.0 * np.log10(np.abs(response)), "phase_deg": np.degrees(phase),
                 "magnitude_db_stderr": 20.0 / np.log(10.0) * spread(jacobian.real),
                 "phase_deg_stderr": np.degrees(spread(jacobian.imag))}
@@ -1700,7 +1710,9 @@ class OEFit:
         wc_stderr, phase_margin_deg_stderr, tau_e_stderr propagated from the parameter
         covariance (Morelli-corrected when ``corrected``, else Cramér-Rao) through the
         implicit-function gradients at |L(j wc)| = 1. NaN where there is no crossing between
-        1e-3 rad/s and 1e3 rad/s (or ten times the Nyquist frequency, if that is higher).
+        1e-3 rad/s and 1e3 rad/s (or ten times the Nyquist frequency, if that is higher); a
+        standard error is NaN too where the propagated variance does not come out positive (a
+        fit far along a flat valley, whose covariance's rounding then swamps it).
         in_band: ``[runs]`` bool, False where there is no crossing or it lies above the
         Nyquist frequency π/dt of the samples fitted (``model.nyquist``): the fitted gain
         there is extrapolated, not measured, so such a wc (and its phase margin) is not a
@@ -1715,8 +1727,7 @@ class OEFit:
         cov = self.covariance if corrected else self.covariance_cramer_rao
         out = dict(values)
         for key, grad in (("wc", dwc), ("phase_margin_deg", dpm_deg), ("tau_e", dtau_e)):
-            var = np.einsum("ra,rab,rb->r", grad, cov, grad)
-            out[f"{key}_stderr"] = np.where(np.isfinite(wc), np.sqrt(np.clip(var, 0, None)), np.nan)
+            out[f"{key}_stderr"] = np.where(np.isfinite(wc), _delta_stderr(grad, cov), np.nan)
         out["in_band"] = _in_band(self.model, wc)
         return out
 

@@ -399,6 +399,21 @@ def test_a_pade_delay_on_a_model_without_one_is_the_model_itself():
         np.testing.assert_array_equal(np.asarray(approximated), np.asarray(plain))
 
 
+def test_a_propagated_error_the_covariance_cannot_hold_is_nan_not_zero():
+    # A review's fit with Kp = 1.7e-55, TL = 6.3e54 (their product what the data fix): the
+    # crossover's g'Cg summed to -1.45 over terms of 1e10, and clipped at 0 it read as exact.
+    from pvid_jax.oe import _delta_stderr
+
+    rotation = np.array([[np.cos(0.3), -np.sin(0.3)], [np.sin(0.3), np.cos(0.3)]])
+    cov = rotation @ np.diag([4.0, 0.25]) @ rotation.T
+    g = np.array([[1.5, -0.5], [0.0, 0.0]])
+    exact = np.sqrt(4.0 * (rotation[:, 0] @ g[0]) ** 2 + 0.25 * (rotation[:, 1] @ g[0]) ** 2)
+    np.testing.assert_allclose(_delta_stderr(g, np.stack([cov, cov])), [exact, 0.0], rtol=1e-14)
+    # not positive semi-definite by rounding: the sum is -1e-16, not a variance
+    rounded = np.array([[1.0, 1.0], [1.0, 1.0 - 1e-16]])
+    assert np.isnan(_delta_stderr(np.array([1.0, -1.0]), rounded))
+
+
 def test_a_run_too_short_for_its_parameters_is_refused_with_the_count_it_needs():
     # a review read "for 8 parameters" for a 6-parameter model: the noise model's two were counted unsaid
     runs = crossover_runs(2.0, 0.2, seeds=[1, 2])
