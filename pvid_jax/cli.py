@@ -1136,6 +1136,7 @@ def _run_document(summary: FitSummary, runs, i: int) -> dict:
 NAMED_RUNS = 10
 """The summary's note on unidentifiable delays names at most this many runs (then counts the rest)."""
 
+
 def _fit_summary_text(summary: FitSummary, runs, statistics: dict, comparison: dict | None) -> str:
     from pvid_jax import report
 
@@ -1163,11 +1164,11 @@ def _fit_summary_text(summary: FitSummary, runs, statistics: dict, comparison: d
                      "output's mean does): check the model, the plant and the columns before reading their "
                      "parameters or crossover: " + ", ".join(f"{runs.names[i]} ({summary.vaf[i]:.1f} %)" for i in poor))
     if summary.delay_identifiable is not None:
-        hidden = np.flatnonzero(~np.asarray(summary.delay_identifiable, bool))
-        if hidden.size:
-            named = ", ".join(runs.names[i] for i in hidden[:NAMED_RUNS])
-            more = f" and {hidden.size - NAMED_RUNS} more" if hidden.size > NAMED_RUNS else ""
-            lines.append(f"tau is not identifiable on {hidden.size} of {runs.n_runs} run(s) (driven to 0, its "
+        unidentified = np.flatnonzero(~np.asarray(summary.delay_identifiable, bool))
+        if unidentified.size:
+            named = ", ".join(runs.names[i] for i in unidentified[:NAMED_RUNS])
+            more = f" and {unidentified.size - NAMED_RUNS} more" if unidentified.size > NAMED_RUNS else ""
+            lines.append(f"tau is not identifiable on {unidentified.size} of {runs.n_runs} run(s) (driven to 0, its "
                          "standard error above half of it, or correlated beyond 0.95 with another parameter; "
                          f"JSON delay_identifiable): read tau_e and the phase margin there, not tau: {named}{more}")
     if comparison is not None:
