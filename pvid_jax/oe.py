@@ -1536,6 +1536,13 @@ def _delta_stderr(grad, cov):
     return np.where(var > 0, np.sqrt(np.abs(var)), np.where(size == 0, 0.0, np.nan))
 
 
+def _parameter_stderr(cov, undetermined):
+    """Square roots of the diagonals of cov ``[runs, P, P]``: inf where ``undetermined``, NaN
+    where a variance is negative (rounding: clipped, it would read an error of exactly 0)."""
+    var = np.diagonal(cov, axis1=-2, axis2=-1)
+    return np.where(undetermined, np.inf, _delta_stderr(np.ones((1,)), var[..., None, None]))
+
+
 @dataclass(frozen=True, eq=False)
 class OEFit:
     """Output-error fits of a batch of runs (arrays over runs, best start of each run).
@@ -2132,8 +2139,7 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
                                                             lags=_uncertainty.WHITENESS_LAGS)
         log_likelihood[i] = _uncertainty.gaussian_log_likelihood(by_channel, n_used[i], data["scale"][i])
     # a parameter the data do not fix: inf, where the covariance (conditional on it) has 0
-    sd = np.where(undetermined, np.inf, np.sqrt(np.clip(np.diagonal(cov, axis1=1, axis2=2), 0, None)))
-    sd_cr = np.where(undetermined, np.inf, np.sqrt(np.clip(np.diagonal(cov_cr, axis1=1, axis2=2), 0, None)))
+    sd, sd_cr = _parameter_stderr(cov, undetermined), _parameter_stderr(cov_cr, undetermined)
     corr = np.stack([_uncertainty.correlation(np.where(np.outer(u, u) & np.eye(P, dtype=bool), np.inf, c))
                      for c, u in zip(cov, undetermined)])
     tau = physical["tau"] if model.delay else np.zeros(n_runs)

@@ -414,6 +414,17 @@ def test_a_propagated_error_the_covariance_cannot_hold_is_nan_not_zero():
     assert np.isnan(_delta_stderr(np.array([1.0, -1.0]), rounded))
 
 
+def test_a_parameter_variance_rounded_below_zero_reads_nan_not_zero():
+    from pvid_jax.oe import _parameter_stderr
+
+    cov = np.array([[[4.0, 0.1, 0.0], [0.1, -1e-30, 0.0], [0.0, 0.0, 0.0]],
+                    [[np.nan] * 3] * 3])  # a run whose covariance could not be formed
+    undetermined = np.array([[False, False, False], [False, True, False]])
+    sd = _parameter_stderr(cov, undetermined)
+    np.testing.assert_array_equal(sd[0], [2.0, np.nan, 0.0])
+    assert np.isinf(sd[1, 1]) and np.isnan(sd[1, 0]) and np.isnan(sd[1, 2])
+
+
 def test_a_run_too_short_for_its_parameters_is_refused_with_the_count_it_needs():
     # a review read "for 8 parameters" for a 6-parameter model: the noise model's two were counted unsaid
     runs = crossover_runs(2.0, 0.2, seeds=[1, 2])
