@@ -328,18 +328,21 @@ def fit_arx_summary(runs, *, entry: int, plant=None, omega=CURVE_OMEGA) -> FitSu
 
 
 def fit_oe_summary(runs, *, model: str, delay: str = "cubic", starts: int = 8, closed_loop: bool = False,
-                   plant=None, noise_model, omega=CURVE_OMEGA, progress: Progress | None = None,
-                   chunk: int = CHUNK) -> FitSummary:
+                   plant=None, noise_model, input_offset: bool = False, omega=CURVE_OMEGA,
+                   progress: Progress | None = None, chunk: int = CHUNK) -> FitSummary:
     """The continuous-delay output-error fit (pvid_jax.oe.fit_oe) as a :class:`FitSummary`.
 
     ``noise_model`` as for fit_oe (:func:`_parse_noise_model` resolves the command's option).
+    ``input_offset``: fit_oe's; the offset is then the last parameter, ``"input_offset"``
+    (in the input's units; no standard error, NaN).
 
     Batches longer than ``chunk`` runs are fitted in groups of ``chunk`` runs (fit_oe's
     ``runs_per_call``: one compilation, the same results) with a progress line per group.
     """
     from pvid_jax.oe import fit_oe
 
-    options = dict(model=model, delay=delay, starts=starts, closed_loop=closed_loop, noise_model=noise_model)
+    options = dict(model=model, delay=delay, starts=starts, closed_loop=closed_loop, noise_model=noise_model,
+                   input_offset=input_offset)
     if plant is not None:
         options["plant"] = plant
     n = runs.n_runs
@@ -348,13 +351,17 @@ def fit_oe_summary(runs, *, model: str, delay: str = "cubic", starts: int = 8, c
             f"output-error fit: {done} of {total} runs done"))
     fit = fit_oe(runs, **options)
     names = list(fit.params)
+    params = np.stack([np.asarray(fit.params[k], float) for k in names], axis=1)
+    stderr = np.stack([np.asarray(fit.stderr[k], float) for k in names], axis=1)
+    if input_offset:
+        names.append("input_offset")
+        params = np.concatenate([params, fit.input_offset[:, None]], axis=1)
+        stderr = np.concatenate([stderr, np.full((n, 1), np.nan)], axis=1)
     crossover = fit.crossover()
     messages = ["" if ok else f"the solver did not converge (solver result: {result})"
                 for ok, result in zip(fit.converged, fit.result)]
     return FitSummary(
-        model=model, method="oe", param_names=names,
-        params=np.stack([np.asarray(fit.params[k], float) for k in names], axis=1),
-        stderr=np.stack([np.asarray(fit.stderr[k], float) for k in names], axis=1),
+        model=model, method="oe", param_names=names, params=params, stderr=stderr,
         converged=np.asarray(fit.converged, bool), tau=np.asarray(fit.tau, float), wc=crossover["wc"],
         phase_margin_deg=crossover["phase_margin_deg"], tau_e=crossover["tau_e"],
         vaf=100.0 * np.asarray(fit.vaf, float), r2=np.asarray(fit.r2, float),  # VAF in %, as for ARX
@@ -948,10 +955,22 @@ def _fit_settings(args, plant) -> dict:
         "manifest": args.manifest, "columns": args.columns, "dt": args.dt, "delimiter": args.delimiter,
         "model": args.model, "delay": args.delay, "plant": None if plant is None else
         {"num": plant[0].tolist(), "den": plant[1].tolist()}, "closed_loop": args.closed_loop,
-        "starts": args.starts, "allow_unconverged": args.allow_unconverged, "skip_bad": args.skip_bad,
+        "starts": args.starts, "input_offset": args.input_offset, "allow_unconverged": args.allow_unconverged, "skip_bad": args.skip_bad,
         "json": args.json, "report": args.report, "time_histories": args.time_histories,
         "frequencies": args.frequencies, "window": args.window,
     }
+
+
+def _check_input_offset_option(model: str, *, closed_loop: bool, plant) -> None:
+    from pvid_jax.models import get_model
+    from pvid_jax.oe import check_input_offset
+
+    if model.startswith("arx:"):
+        raise UsageError(f"--input-offset applies to the output-error models; {model}'s constant term is one already")
+    try:
+        check_input_offset(True, get_model(model), closed_loop=closed_loop, plant=plant)
+    except ValueError as error:
+        raise UsageError(f"--input-offset: {error}") from None
 
 
 def _why_not_fitted(runs, model: str, window, input_expr: str, output_expr: str) -> list:
@@ -1023,6 +1042,8 @@ def fit_command(args) -> int:
     if args.closed_loop and model.startswith("arx:"):
         raise UsageError(f"--closed-loop applies to the output-error models, not to {model}")
     noise_model = _parse_noise_model(args.noise_model, model)
+    if args.input_offset:
+        _check_input_offset_option(model, closed_loop=args.closed_loop, plant=plant)
     frequencies = None if args.frequencies is None else parse_frequencies(args.frequencies)
     _check_output(args.json, "--json", folder=False)
     _check_output(args.report, "--report", folder=True)
@@ -1062,7 +1083,8 @@ def fit_command(args) -> int:
         summary = fit_arx_summary(runs, entry=int(model.split(":")[1]), plant=plant)
     else:
         summary = fit_oe_summary(runs, model=model, delay=delay, starts=args.starts, closed_loop=args.closed_loop,
-                                 plant=plant, noise_model=noise_model, progress=progress if long_batch else None)
+                                 plant=plant, noise_model=noise_model, input_offset=args.input_offset,
+                                 progress=progress if long_batch else None)
     conditions = list(runs.conditions)
     statistics = condition_statistics(summary, conditions)
     comparison = compare_crossover(summary, conditions)
@@ -1301,6 +1323,8 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--noise-model", metavar="SPEC",
                      help="output-error models: arma:P,Q or ar:P noise model (default arma:1,1), none = plain output error")
     fit.add_argument("--closed-loop", action="store_true", help="fit the whole loop simulated from the forcing")
+    fit.add_argument("--input-offset", action="store_true",
+                     help="also estimate a constant added to the input (a pilot's trim ahead of an integrating model)")
     fit.add_argument("--starts", type=int, default=8, metavar="N", help="starting delays per run (default 8)")
     fit.add_argument("--json", metavar="FILE", help="write the results as JSON (atomically)")
     fit.add_argument("--report", metavar="DIR", help="write index.html, figures and results.json into DIR")

@@ -72,6 +72,7 @@ class _Config:
     loop_pade_order: int
     dt: float
     ridge: float
+    input_offset: bool = False  # a constant added to the input, estimated with x0 and the bias
 
     @property
     def n_model(self) -> int:
@@ -262,8 +263,9 @@ def _whitened(cfg: _Config, z_noise, columns, data, c):
 
 def _system(z, data, cfg: _Config, discs=None):
     """Whitened, weighted, scaled target t ``[channels·N]`` and linear-parameter columns Phi
-    ``[channels·N, n + channels]`` (initial state, then one bias per channel) of one run, and
-    the unwhitened targets and columns per channel. The prediction errors are t - Phi·beta.
+    ``[channels·N, n + offsets + channels]`` (initial state, the input offset where
+    ``cfg.input_offset``, then one bias per channel) of one run, and the unwhitened targets
+    and columns per channel. The prediction errors are t - Phi·beta.
     ``discs``: the channels' discrete models when the caller has them (they follow from z)."""
     discs = _discs(*_channels(z[: cfg.n_model], data, cfg)) if discs is None else discs
     z_noise = z[cfg.n_model:]
@@ -274,9 +276,12 @@ def _system(z, data, cfg: _Config, discs=None):
     for c, disc in enumerate(discs):
         free = free_response(disc, n_samples)
         forced = forced_response(disc, drive, propagation="blocked", free=free)
-        bias = jnp.zeros((n_samples, channels)).at[:, c].set(1.0)
+        columns = [free]
+        if cfg.input_offset:  # the response to a constant input, there before the record too
+            columns.append(forced_response(disc, jnp.ones_like(drive), propagation="blocked", free=free)[:, None])
+        columns.append(jnp.zeros((n_samples, channels)).at[:, c].set(1.0))
         targets.append(data["y"][c] - forced)
-        bases.append(jnp.concatenate([free, bias], axis=1))
+        bases.append(jnp.concatenate(columns, axis=1))
         filtered = _whitened(cfg, z_noise, jnp.concatenate([targets[c][:, None], bases[c]], axis=1), data, c)
         whitened_targets.append(filtered[:, 0])
         whitened_bases.append(filtered[:, 1:])
@@ -285,11 +290,14 @@ def _system(z, data, cfg: _Config, discs=None):
 
 def _errors_at(discs, data, cfg: _Config, beta):
     """The prediction errors before whitening, ``[channels, N]``, with the linear parameters
-    beta (initial state, then biases) held: one simulation from x0 per channel, no
-    free-response columns (the cheap way to differentiate them in the model parameters)."""
+    beta (initial state, input offset, then biases) held: one simulation from x0 per channel,
+    no free-response columns (the cheap way to differentiate them in the model parameters)."""
     n = discs[0].Phi.shape[0]
     drive = _drive(data, cfg)
-    return jnp.stack([data["y"][c] - simulate(disc, drive, beta[:n], propagation="blocked") - beta[n + c]
+    if cfg.input_offset:
+        drive = drive + beta[n]
+    first_bias = n + int(cfg.input_offset)
+    return jnp.stack([data["y"][c] - simulate(disc, drive, beta[:n], propagation="blocked") - beta[first_bias + c]
                       for c, disc in enumerate(discs)])
 
 
@@ -715,7 +723,8 @@ def _linearization_shapes(z, run_data, cfg: _Config):
     A, _, C_out = jax.eval_shape(lambda x: _continuous(x, cfg)[:3], z[: cfg.n_model])
     channels, n_samples = C_out.shape[0], run_data["weight"].shape[0]
     residuals = channels * n_samples
-    shapes = ((residuals,), (residuals, z.shape[0]), (A.shape[0] + channels,), (channels, n_samples))
+    shapes = ((residuals,), (residuals, z.shape[0]), (A.shape[0] + int(cfg.input_offset) + channels,),
+              (channels, n_samples))
     return tuple(jax.ShapeDtypeStruct(shape, z.dtype) for shape in shapes)
 
 
@@ -1617,6 +1626,9 @@ class OEFit:
             different models or noise models, run by run (README, "Choosing a model").
         x0: ``[runs, n]`` initial state; bias: ``[runs, channels]`` output bias: the
             estimator's, which minimise the whitened errors (see ``simulated``).
+        input_offset: ``[runs]`` the constant added to the input (``fit_oe(...,
+            input_offset=True)``, in the input's units; estimated with x0 and the bias, no
+            standard error), else None.
         noise_C, noise_D: ``[runs, q+1]``, ``[runs, p+1]`` monic noise polynomials (q^-1).
         names, conditions: per run. settings: the options used.
     """
@@ -1653,6 +1665,7 @@ class OEFit:
     bias: np.ndarray
     noise_C: np.ndarray
     noise_D: np.ndarray
+    input_offset: np.ndarray | None = None
     names: tuple = ()
     conditions: tuple = ()
     settings: dict = field(default_factory=dict)
@@ -1800,6 +1813,7 @@ def fit_oe(
     threads: int | None = None,
     runs_per_call: int | None = None,
     progress=None,
+    input_offset: bool = False,
 ) -> OEFit:
     """Fit H(s)·e^{-tau s}, tau a continuous parameter, to every run by output error.
 
@@ -1910,6 +1924,13 @@ def fit_oe(
             each when ``progress`` is given.
         progress: None, or a callable ``progress(done_runs, total_runs)`` called after each
             group (the ``pvid`` command uses it for its progress line).
+        input_offset: also estimate a constant u0 added to the input, y = H e^{-tau s}(u + u0),
+            with the initial state and the bias (linear, projected out): a pilot's trim on an
+            integrating model's input, which integrates into a ramp in the output that x0 and
+            the bias cannot follow. A trim m0 at the pilot's output ahead of Yc reads as
+            u0 = m0 / Yp(0). Only for an open-loop fit of a model with an integrator and no
+            ``plant``: elsewhere a constant offset settles to a constant, which the output
+            bias already absorbs (so u0 would not be identifiable), and such a call is refused.
 
     Returns:
         :class:`OEFit`.
@@ -1952,9 +1973,10 @@ def fit_oe(
     if burn_in is not None and not (finite_real(burn_in) and burn_in >= 0):
         raise ValueError(f"burn_in must be a finite number of seconds >= 0 (or None); got {burn_in!r}")
     plant_key = None if plant is None else _plant_key(plant)
+    check_input_offset(input_offset, cfg_model, closed_loop=closed_loop, plant=plant_key)
     cfg = _Config(model=cfg_model, hold=hold, pade_order=pade_order, noise=noise, closed_loop=bool(closed_loop),
                   forcing_enters=forcing_enters, plant=plant_key, loop_pade_order=int(loop_pade_order),
-                  dt=float(runs.dt), ridge=1e-9)
+                  dt=float(runs.dt), ridge=1e-9, input_offset=bool(input_offset))
     if burn_in is None:
         burn_in = delay_range[1] + 3 * runs.dt
     burn_in_samples = int(math.ceil(burn_in / runs.dt))
@@ -2031,9 +2053,27 @@ def fit_oe(
                      settings=dict(delay=delay, noise_model=noise_model, init=init if isinstance(init, str) else "dict",
                                    starts=int(starts), closed_loop=bool(closed_loop), forcing_enters=forcing_enters,
                                    solver=solver, max_steps=int(max_steps), cost_tol=float(cost_tol),
-                                   burn_in_samples=burn_in_samples,
+                                   burn_in_samples=burn_in_samples, input_offset=bool(input_offset),
                                    init_entry=init_entry, loop_pade_order=int(loop_pade_order),
                                    devices=None if device_list is None else len(device_list)))
+
+
+def check_input_offset(input_offset, model: Model, *, closed_loop: bool, plant) -> None:
+    """Refuse ``fit_oe(..., input_offset=...)`` where it is not a bool, or where a constant
+    input offset would not be identifiable: it settles to a constant there, the output bias."""
+    if not isinstance(input_offset, (bool, np.bool_)):
+        raise ValueError(f"input_offset must be True or False; got {input_offset!r}")
+    if not input_offset:
+        return
+    absorbed = "a constant offset settles to a constant there, which the output bias already absorbs"
+    if closed_loop:
+        raise ValueError(f"an input offset is not estimated in closed loop: inside the loop {absorbed}")
+    if plant is not None:
+        raise ValueError("an input offset is not estimated with a plant: the model is Yp, the output the pilot's, "
+                         "and a trim there is a constant the output bias already absorbs")
+    if model.n_integrators == 0:
+        raise ValueError(f"an input offset is not estimated for model {model.name!r}, which has no integrator: "
+                         f"{absorbed}")
 
 
 def _best_starts(cfg: _Config, z, cost, code, burn_in: float):
@@ -2152,7 +2192,7 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
         identifiable = (worst <= 0.95) & (sd[:, t] <= 0.5 * tau) & (tau >= 0.1 * runs.dt)
     else:
         identifiable = np.zeros(n_runs, bool)
-    n_states = beta.shape[1] - channels
+    n_states = beta.shape[1] - channels - int(cfg.input_offset)
     n_estimated = z_best.shape[1] + n_linear
     aic, bic = _uncertainty.information_criteria(log_likelihood, n_estimated, channels * n_used)
     simulated = np.where(weight[:, None, :] > 0, data["y"] - simulation_error, np.nan)  # the samples vaf reads
@@ -2167,6 +2207,7 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
         stderr_cramer_rao={n: sd_cr[:, j] for j, n in enumerate(model.param_names)},
         covariance=cov, covariance_cramer_rao=cov_cr, correlation=corr, delay_identifiable=identifiable,
         log_likelihood=log_likelihood, n_estimated=int(n_estimated), aic=aic, bic=bic,
-        x0=beta[:, :n_states], bias=beta[:, n_states:],
+        x0=beta[:, :n_states], bias=beta[:, beta.shape[1] - channels:],
+        input_offset=beta[:, n_states] if cfg.input_offset else None,
         noise_C=C_D[0], noise_D=C_D[1], names=runs.names, conditions=runs.conditions, settings=settings,
     )

@@ -45,11 +45,12 @@ def _shaped_noise(rng, n, h, bandwidths, rms):
     return rms * x / x.std()
 
 
-def campaign(*, seed, crossovers, noise=0.3, output="vehicle", duration=85.485, warm_up=20.0):
+def campaign(*, seed, crossovers, noise=0.3, output="vehicle", duration=85.485, warm_up=20.0, trim=0.0):
     """One run per entry of ``crossovers`` (the target crossover in rad/s, the condition being
     its value as text); per-run pilots drawn around TL 0.5 s, TI 1.2 s, wn 12 rad/s, zeta 0.3,
     tau 0.17 s, the gain set for the target crossover. ``noise`` scales the remnant (rms 0.5
-    of the forcing's) and the gusts (0.33). ``output``: ``"vehicle"`` (y) or ``"pilot"`` (u)."""
+    of the forcing's) and the gusts (0.33). ``output``: ``"vehicle"`` (y) or ``"pilot"`` (u).
+    ``trim``: a constant the pilot adds to the stick from the start of the warm-up."""
     rng = np.random.default_rng(seed)
     h = DT / FINE
     n_fine = int(round((duration + warm_up) / h)) + 1
@@ -91,7 +92,7 @@ def campaign(*, seed, crossovers, noise=0.3, output="vehicle", duration=85.485, 
     e, y, stick = np.zeros((runs, n_fine)), np.zeros((runs, n_fine)), np.zeros((runs, n_fine))
     for i in range(n_fine):
         v = perceived[rows, (i - lag) % (longest + 1)]  # e + n_e, tau earlier (0 before the start)
-        u = np.einsum("rj,rj->r", Cp, xp) + Dp * v
+        u = np.einsum("rj,rj->r", Cp, xp) + Dp * v + trim
         stick[:, i] = u
         y[:, i] = xc @ Cc + Dc * u + gust[:, i]
         e[:, i] = forcing[:, i] - y[:, i]

@@ -323,6 +323,30 @@ def test_fit_json_document_and_report(campaign_folder, clean_campaign, tmp_path)
     assert sum(n.startswith("time_") for n in names) == runs.n_runs
 
 
+def test_fit_input_offset_recovers_an_analytic_trim(tmp_path):
+    # y = wc/s e^{-tau s}(e + u0): the offset's ramp, in the JSON as the last parameter
+    dt, n, wc, tau, u0 = 0.05, 800, 2.0, 0.25, -0.4
+    t = np.arange(n) * dt
+    omega = np.array([0.35, 0.9, 1.7, 2.9, 4.6])
+    phase = np.random.default_rng(2).uniform(0, 2 * np.pi, omega.size)
+    e = np.sin(np.outer(t, omega) + phase) @ (1 / omega)
+    y = -wc * np.cos(np.outer(t - tau, omega) + phase) @ (1 / omega**2) + wc * u0 * (t - tau)
+    np.savetxt(tmp_path / "a.csv", np.column_stack([t, e, y]), delimiter=",", header="time,e,y", comments="",
+               fmt="%.12g")
+    json_path = tmp_path / "oe.json"
+    result = pvid_in_process("fit", tmp_path / "a.csv", "--input", "e", "--output", "y", "--model", "crossover",
+                             "--starts", "2", "--noise-model", "none", "--input-offset", "--json", json_path,
+                             "--time-histories", "0")
+    assert result.returncode == 0, result.stderr
+    document = json.loads(json_path.read_text())
+    record = document["runs"][0]
+    assert document["settings"]["input_offset"] is True
+    assert record["params"]["input_offset"] == pytest.approx(u0, rel=1e-4)
+    assert record["stderr"]["input_offset"] is None
+    assert record["params"]["wc"] == pytest.approx(wc, rel=1e-4)
+    assert record["tau"] == pytest.approx(tau, abs=1e-4)
+
+
 def test_fit_output_error_crossover_model_recovers_analytic_truth(tmp_path):
     # y = wc/s e^{-tau s} e exactly: e a sum of sines, y its delayed, scaled integral
     dt, n = 0.05, 1200
@@ -457,6 +481,14 @@ BAD_CASES = {
                                 "pvid fit: error: --frequencies '0.5,x': give the forcing's sine frequencies as "
                                 "positive numbers separated by commas, in rad/s (e.g. 0.5,1.2,3.1) or in Hz with a "
                                 "final 'hz' (e.g. 0.1,0.15,0.25hz)"),
+    "input offset with ARX": (["{clean}", "--input", "e", "--output", "beta", "--model", "arx:8", "--input-offset"],
+                              "pvid fit: error: --input-offset applies to the output-error models; arx:8's constant "
+                              "term is one already"),
+    "input offset without an integrator": (["{clean}", "--input", "e", "--output", "beta", "--model", "precision",
+                                            "--input-offset"],
+                                           "pvid fit: error: --input-offset: an input offset is not estimated for "
+                                           "model 'precision', which has no integrator: a constant offset settles to "
+                                           "a constant there, which the output bias already absorbs"),
     "rounded time": (["{rounded}", "--input", "e", "--output", "beta", "--model", "arx:8"],
                      "pvid fit: error: rounded.csv: column 'time' (time) is not uniform: the step to sample 194 "
                      "(line 196) is 0.084 s, 0.8 % from the mean step 0.0833336585 s (allowed 0.1 %); resample "

@@ -450,3 +450,43 @@ def test_a_run_whose_input_or_output_is_constant_is_refused_by_name():
                 names=("moving", "flat"), conditions=runs.conditions)
     with pytest.raises(DataError, match="run 'flat': the output is constant over the fitted samples"):
         fit_oe(flat, model="crossover", starts=2)
+
+
+def test_an_input_offset_and_the_ramp_it_drives_are_recovered():
+    # y = wc/s e^{-tau s}(u + u0), written analytically: the offset integrates into a ramp that
+    # x0 and the bias cannot follow (without input_offset: wc 2.74-3.41, VAF 0.20-0.30)
+    runs = crossover_runs(3.0, 0.2, seeds=[0, 1, 2], input_offset=0.25)
+    fit = fit_oe(runs, model="crossover", noise_model=None, starts=2, input_offset=True)
+    assert fit.converged.all()
+    np.testing.assert_allclose(fit.input_offset, 0.25, rtol=1e-4)  # measured: 2e-6
+    np.testing.assert_allclose(fit.params["wc"], 3.0, rtol=1e-4)
+    np.testing.assert_allclose(fit.tau, 0.2, atol=1e-4)
+    assert np.all(fit.vaf > 0.9999)
+
+
+def test_a_pilot_trim_in_the_loop_reads_as_its_input_offset():
+    # The independent loop simulator, noise-free, with a constant trim on the stick: fitted
+    # from the error to the vehicle output, the offset is the trim over Yp(0) = Kp. Measured:
+    # within 7e-5 and 1.8e-3 of it; without input_offset the VAF fell to -100 and below.
+    import independent
+
+    trim = 0.5
+    runs = independent.campaign(seed=3, crossovers=[1.5, 2.5], noise=0.0, trim=trim, duration=40.0)
+    fit = fit_oe(runs, model="precision-k/s", starts=4, input_offset=True)
+    assert fit.converged.all()
+    np.testing.assert_allclose(fit.input_offset, [trim / t["Kp"] for t in runs.truth], rtol=0.01)
+    np.testing.assert_allclose(fit.crossover()["wc"], [t["wc"] for t in runs.truth], rtol=0.03)
+    assert np.all(fit.vaf > 0.99)
+
+
+@pytest.mark.parametrize("options, says", [
+    (dict(model="crossover", closed_loop=True), "in closed loop"),
+    (dict(model="precision", plant=([1.0], [1.0, 0.0])), "with a plant"),
+    (dict(model="precision"), "no integrator"),
+    (dict(model="crossover", input_offset_value="yes"), "True or False"),
+])
+def test_an_input_offset_is_refused_where_the_output_bias_absorbs_it(options, says):
+    runs = crossover_runs(3.0, 0.2, seeds=[0])
+    flag = options.pop("input_offset_value", True)
+    with pytest.raises(ValueError, match=says):
+        fit_oe(runs, input_offset=flag, **options)
