@@ -102,18 +102,36 @@ def input_independence(error, u, used, *, lags: int, fitted: int = 0) -> float:
     return float(stats.chi2.sf(q, max(rank - fitted, 1)))
 
 
-def cramer_rao(jacobian, residual, *, n_linear: int = 0, n_residuals: int | None = None):
-    """s² (JᵀJ)⁻¹ and s², with s² the residual variance on N - P - n_linear dof, N the
-    ``n_residuals`` fitted (the rows M of J by default; rows of zero weight, padding and
-    burn-in, are not residuals)."""
+def _kept_svd(J):
+    """J = U·diag(s)·Vᵀ (thin) and ``[P]`` 1/s, 0 where s² is at most RCOND of the largest
+    (the pseudo-inverse's cut, and :func:`undetermined`'s). From J itself, not JᵀJ, whose
+    forming loses a small singular value's digits (s = 1e-7 beside 1: 2 % of s²)."""
+    U, s, Vt = np.linalg.svd(np.asarray(J, float), full_matrices=False)
+    kept = s**2 > RCOND * np.max(s) ** 2
+    return U, np.where(kept, 1.0 / np.where(kept, s, 1.0), 0.0), Vt.T
+
+
+def cramer_rao_factor(jacobian, residual, *, n_linear: int = 0, n_residuals: int | None = None):
+    """``[P, P]`` F with F·Fᵀ = s² (JᵀJ)⁺ (V·diag(s/σ), :func:`_kept_svd`) and s², the
+    residual variance on N - P - n_linear dof, N the ``n_residuals`` fitted (the rows M of J by
+    default; rows of zero weight, padding and burn-in, are not residuals).
+
+    A variance propagated as |Fᵀg|² is a variance and keeps its digits where gᵀ(F·Fᵀ)g,
+    summed over the covariance's huge entries along a flat valley, loses them to rounding."""
     J = np.asarray(jacobian, float)
     r = np.asarray(residual, float)
     m, p = J.shape
     m = m if n_residuals is None else int(n_residuals)
     dof = max(m - p - n_linear, 1)
     variance = float(r @ r) / dof
-    information = J.T @ J
-    return variance * np.linalg.pinv(information, rtol=RCOND, hermitian=True), variance
+    _, inverse_s, V = _kept_svd(J)
+    return np.sqrt(variance) * V * inverse_s, variance
+
+
+def cramer_rao(jacobian, residual, **options):
+    """s² (JᵀJ)⁻¹ and s² (:func:`cramer_rao_factor`'s F·Fᵀ)."""
+    factor, variance = cramer_rao_factor(jacobian, residual, **options)
+    return factor @ factor.T, variance
 
 
 def profiled_log_likelihood(variance, n):
@@ -144,9 +162,20 @@ def default_lags(n_samples: int) -> int:
     return int(max(10, round(2.0 * np.sqrt(n_samples))))
 
 
-def morelli(jacobian, residual, *, channels: int = 1, lags: int | None = None, n_linear: int = 0,
-            n_residuals: int | None = None):
-    """Morelli's covariance for coloured residuals (see module doc).
+def morelli(jacobian, residual, **options):
+    """Morelli's covariance for coloured residuals (see module doc): :func:`morelli_factor`'s
+    F·Fᵀ."""
+    factor = morelli_factor(jacobian, residual, **options)
+    return factor @ factor.T
+
+
+def morelli_factor(jacobian, residual, *, channels: int = 1, lags: int | None = None, n_linear: int = 0,
+                   n_residuals: int | None = None):
+    """``[P, P]`` F with F·Fᵀ Morelli's covariance for coloured residuals (see module doc).
+    With J = U·diag(σ)·Vᵀ (:func:`_kept_svd`) it is V σ⁻¹ W_U σ⁻¹ Vᵀ, W_U the tapered double
+    sum over U's orthonormal columns (well scaled, where J's columns may span decades), and
+    F = V σ⁻¹ K with K·Kᵀ = W_U (its eigenvalues that rounding leaves below 0 cut: the sum
+    is positive semi-definite, the Bartlett taper's spectrum being non-negative).
 
     Args:
         jacobian: ``[M, P]`` dr/dtheta. residual: ``[M]``.
@@ -165,9 +194,8 @@ def morelli(jacobian, residual, *, channels: int = 1, lags: int | None = None, n
     if m % channels:
         raise ValueError(f"{m} residuals do not split into {channels} channels of equal length")
     length = m // channels
-    rs, Js = r.reshape(channels, length), J.reshape(channels, length, p)
-    information = J.T @ J
-    inverse = np.linalg.pinv(information, rtol=RCOND, hermitian=True)
+    U, inverse_s, V = _kept_svd(J)
+    rs, Us = r.reshape(channels, length), U.reshape(channels, length, p)
     fitted = m if n_residuals is None else int(n_residuals)
     dof_scale = fitted / max(fitted - p - n_linear, 1)
     used = max(int(np.max(np.count_nonzero(rs, axis=1))), 1)  # zero-weighted samples carry r = 0 exactly
@@ -176,27 +204,26 @@ def morelli(jacobian, residual, *, channels: int = 1, lags: int | None = None, n
     lag = np.minimum(np.arange(size), size - np.arange(size))
     taper = np.clip(1.0 - lag / n_lags, 0.0, None) * dof_scale / used
     spectrum_r = np.fft.rfft(rs, size, axis=1)  # [channels, freqs]
-    spectrum_J = np.fft.rfft(Js, size, axis=1)  # [channels, freqs, P]
-    # R_cd(k) = Σ_t r_c,t+k r_d,t / used, tapered; Σ_ij J_ci R_cd(i - j) J_dj = (1/size) Σ_f
-    # conj(Ĵ_cf) S_cd,f Ĵ_df over the full circle, whose f and -f terms are conjugate
+    spectrum_U = np.fft.rfft(Us, size, axis=1)  # [channels, freqs, P]
+    # R_cd(k) = Σ_t r_c,t+k r_d,t / used, tapered; Σ_ij U_ci R_cd(i - j) U_dj = (1/size) Σ_f
+    # conj(Û_cf) S_cd,f Û_df over the full circle, whose f and -f terms are conjugate
     cross = np.fft.irfft(spectrum_r[:, None] * np.conj(spectrum_r[None, :]), size, axis=-1)
     spectrum = np.fft.rfft(cross * taper, size, axis=-1)  # [channels, channels, freqs]
-    weights = np.full(spectrum_J.shape[1], 2.0)
+    weights = np.full(spectrum_U.shape[1], 2.0)
     weights[0] = 1.0
     if size % 2 == 0:
         weights[-1] = 1.0
-    middle = np.real(np.einsum("f,cdf,cfa,dfb->ab", weights, spectrum, np.conj(spectrum_J), spectrum_J)) / size
-    return inverse @ middle @ inverse
+    middle = np.real(np.einsum("f,cdf,cfa,dfb->ab", weights, spectrum, np.conj(spectrum_U), spectrum_U)) / size
+    eigenvalues, vectors = np.linalg.eigh(0.5 * (middle + middle.T))
+    return V @ (inverse_s[:, None] * vectors * np.sqrt(np.clip(eigenvalues, 0.0, None)))
 
 
 def undetermined(jacobian) -> np.ndarray:
     """``[P]`` bool: parameters with a share in the null space of JᵀJ (as the pseudo-inverse
-    of :func:`cramer_rao` and :func:`morelli` cuts it), which the data do not fix: their
+    of :func:`_kept_svd` cuts it), which the data do not fix: their
     variance is infinite, where the pseudo-inverse would put 0."""
-    J = np.asarray(jacobian, float)
-    eigenvalues, vectors = np.linalg.eigh(J.T @ J)
-    null = vectors[:, np.abs(eigenvalues) <= RCOND * np.max(np.abs(eigenvalues))]
-    return np.sum(null**2, axis=1) > NULL_SHARE
+    _, inverse_s, V = _kept_svd(jacobian)
+    return np.sum(V[:, inverse_s == 0] ** 2, axis=1) > NULL_SHARE
 
 
 def correlation(covariance):

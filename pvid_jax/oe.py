@@ -1535,21 +1535,16 @@ def _crossover_gradients(model: Model, params: dict, plant, wc):
     return dwc, np.degrees(dphase), dphase
 
 
-def _delta_stderr(grad, cov):
-    """sqrt(gᵀ C g) over the last axes of grad ``[..., P]`` and cov ``[..., P, P]``; NaN where
-    that sum is not positive while its terms are not all zero: the covariance's rounding, in the
-    directions along a flat valley where its entries are huge, has swamped it (a review's run
-    with Kp 1e-55 and TL 6e54 summed to -1.45 and, clipped, read 0)."""
-    terms = grad[..., :, None] * cov * grad[..., None, :]
-    var, size = np.sum(terms, axis=(-2, -1)), np.sum(np.abs(terms), axis=(-2, -1))
-    return np.where(var > 0, np.sqrt(np.abs(var)), np.where(size == 0, 0.0, np.nan))
+def _delta_stderr(grad, factor):
+    """sqrt(gᵀ C g) = |Fᵀg| for grad ``[..., P]`` and the covariance's factor ``[..., P, K]``
+    (C = F·Fᵀ, ``OEFit.covariance_factor``)."""
+    return np.linalg.norm(np.einsum("...p,...pk->...k", grad, factor), axis=-1)
 
 
-def _parameter_stderr(cov, undetermined):
-    """Square roots of the diagonals of cov ``[runs, P, P]``: inf where ``undetermined``, NaN
-    where a variance is negative (rounding: clipped, it would read an error of exactly 0)."""
-    var = np.diagonal(cov, axis1=-2, axis2=-1)
-    return np.where(undetermined, np.inf, _delta_stderr(np.ones((1,)), var[..., None, None]))
+def _parameter_stderr(factor, undetermined):
+    """``[runs, P]`` standard errors from the covariance factors ``[runs, P, K]``: their rows'
+    norms, inf where ``undetermined``."""
+    return np.where(undetermined, np.inf, np.linalg.norm(factor, axis=-1))
 
 
 @dataclass(frozen=True, eq=False)
@@ -1610,6 +1605,12 @@ class OEFit:
             pseudo-inverse's: conditional on the directions the data do not fix (0 there, so
             the errors :meth:`crossover` and :meth:`bode` propagate are conditional on them
             too; the parameters with a share in them have stderr inf).
+        covariance_factor, covariance_factor_cramer_rao: ``[runs, P, P_z]`` F with F·Fᵀ the
+            covariance (P_z the model's and the noise model's parameters). The errors are
+            propagated through it, as |Fᵀg|: always a variance, and accurate along a flat
+            valley, where gᵀ(F·Fᵀ)g summed over the covariance's huge entries loses its digits
+            to rounding (a review's fit with Kp 1.7e-55, TL 6.3e54 summed to -1.45 over terms
+            of 1e10).
         correlation: ``[runs, P, P]`` parameter correlations (from ``covariance``; NaN in the
             rows of a parameter with stderr inf).
         delay_identifiable: ``[runs]`` False where |corr(tau, other)| > 0.95,
@@ -1655,6 +1656,8 @@ class OEFit:
     stderr_cramer_rao: dict
     covariance: np.ndarray
     covariance_cramer_rao: np.ndarray
+    covariance_factor: np.ndarray
+    covariance_factor_cramer_rao: np.ndarray
     correlation: np.ndarray
     delay_identifiable: np.ndarray
     log_likelihood: np.ndarray
@@ -1717,8 +1720,8 @@ class OEFit:
         if open_loop:
             response = response * _plant_response(self.plant, omega)[None]
             phase = phase + _plant_phase(self.plant, omega)[None]
-        cov = self.covariance if corrected else self.covariance_cramer_rao
-        spread = lambda g: _delta_stderr(g, cov[:, None])
+        factor = self.covariance_factor if corrected else self.covariance_factor_cramer_rao
+        spread = lambda g: _delta_stderr(g, factor[:, None])
         return {"omega": omega, "magnitude_db": 20.0 * np.log10(np.abs(response)), "phase_deg": np.degrees(phase),
                 "magnitude_db_stderr": 20.0 / np.log(10.0) * spread(jacobian.real),
                 "phase_deg_stderr": np.degrees(spread(jacobian.imag))}
@@ -1730,9 +1733,8 @@ class OEFit:
         wc_stderr, phase_margin_deg_stderr, tau_e_stderr propagated from the parameter
         covariance (Morelli-corrected when ``corrected``, else Cramér-Rao) through the
         implicit-function gradients at |L(j wc)| = 1. NaN where there is no crossing between
-        1e-3 rad/s and 1e3 rad/s (or ten times the Nyquist frequency, if that is higher); a
-        standard error is NaN too where the propagated variance does not come out positive (a
-        fit far along a flat valley, whose covariance's rounding then swamps it).
+        1e-3 rad/s and 1e3 rad/s (or ten times the Nyquist frequency, if that is higher). The
+        errors are |Fᵀg| (``covariance_factor``).
         in_band: ``[runs]`` bool, False where there is no crossing or it lies above the
         Nyquist frequency π/dt of the samples fitted (``model.nyquist``): the fitted gain
         there is extrapolated, not measured, so such a wc (and its phase margin) is not a
@@ -1744,10 +1746,10 @@ class OEFit:
         dwc, dpm_deg, dphase = _crossover_gradients(self.model, self.params, self.plant, safe_wc)
         tau_e = values["tau_e"]
         dtau_e = -dphase / safe_wc[:, None] - np.where(np.isfinite(tau_e), tau_e, 0.0)[:, None] * dwc / safe_wc[:, None]
-        cov = self.covariance if corrected else self.covariance_cramer_rao
+        factor = self.covariance_factor if corrected else self.covariance_factor_cramer_rao
         out = dict(values)
         for key, grad in (("wc", dwc), ("phase_margin_deg", dpm_deg), ("tau_e", dtau_e)):
-            out[f"{key}_stderr"] = np.where(np.isfinite(wc), _delta_stderr(grad, cov), np.nan)
+            out[f"{key}_stderr"] = np.where(np.isfinite(wc), _delta_stderr(grad, factor), np.nan)
         out["in_band"] = _in_band(self.model, wc)
         return out
 
@@ -2096,9 +2098,10 @@ pinned at its transform's limit (a valley's columns are O(1), only collinear).""
 
 
 def _physical_covariances(J, residual, T, *, pairs=(), channels, n_linear, n_residuals):
-    """(Cramér-Rao, Morelli) covariances ``[P, P]`` of the model's physical parameters from the
-    Jacobian ``J`` over z (the model's P, then the noise model's) and dθ/dz ``T``, T·Cov_z·Tᵀ,
-    and ``[P]`` which parameters the data do not fix.
+    """Factors ``[P, P_z]`` of the (Cramér-Rao, Morelli) covariances of the model's physical
+    parameters (F·Fᵀ the covariance) from the Jacobian ``J`` over z (the model's P, then the
+    noise model's) and dθ/dz ``T``: T·F_z, so T·Cov_z·Tᵀ; and ``[P]`` which parameters the
+    data do not fix.
 
     A parameter pinned at its transform's limit (τ through softplus, or a positive parameter
     through exp, driven to ~0) has a z column that vanishes with dθ/dz, and the pseudo-inverse
@@ -2128,9 +2131,9 @@ def _physical_covariances(J, residual, T, *, pairs=(), channels, n_linear, n_res
         J[:, k] *= factor
         M[:, k] = np.eye(P)[:, k] * (np.diagonal(T)[k] * factor)  # dθ/du
         undetermined = _uncertainty.undetermined(J)[:P]
-    cr, _ = _uncertainty.cramer_rao(J, residual, **fit)
-    mo = _uncertainty.morelli(J, residual, channels=channels, **fit)
-    return M @ cr[:P, :P] @ M.T, M @ mo[:P, :P] @ M.T, undetermined
+    cr, _ = _uncertainty.cramer_rao_factor(J, residual, **fit)
+    mo = _uncertainty.morelli_factor(J, residual, channels=channels, **fit)
+    return M @ cr[:P], M @ mo[:P], undetermined
 
 
 def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs, start_converged, start_steps, delays,
@@ -2144,8 +2147,8 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
     weight = data["weight"]
     channels = cfg.channels
     n_linear = beta.shape[1]
-    cov = np.full((n_runs, P, P), np.nan)
-    cov_cr = np.full((n_runs, P, P), np.nan)
+    factor = np.full((n_runs, P, cfg.n_params), np.nan)
+    factor_cr = np.full((n_runs, P, cfg.n_params), np.nan)
     undetermined = np.zeros((n_runs, P), bool)
     variance = np.full(n_runs, np.nan)
     vaf = np.full(n_runs, np.nan)
@@ -2160,7 +2163,7 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
         if not np.all(np.isfinite(J)) or not np.all(np.isfinite(residual[i])):
             continue
         fitted = int(round(channels * n_used[i]))  # not the padding and burn-in rows
-        cov_cr[i], cov[i], undetermined[i] = _physical_covariances(
+        factor_cr[i], factor[i], undetermined[i] = _physical_covariances(
             J, residual[i], transform[i], pairs=pairs, channels=channels, n_linear=n_linear, n_residuals=fitted)
         by_channel = np.reshape(residual[i], (channels, -1))
         # the output channel's one-step errors, with the whole fit's dof correction
@@ -2179,7 +2182,8 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
                                                             lags=_uncertainty.WHITENESS_LAGS)
         log_likelihood[i] = _uncertainty.gaussian_log_likelihood(by_channel, n_used[i], data["scale"][i])
     # a parameter the data do not fix: inf, where the covariance (conditional on it) has 0
-    sd, sd_cr = _parameter_stderr(cov, undetermined), _parameter_stderr(cov_cr, undetermined)
+    sd, sd_cr = _parameter_stderr(factor, undetermined), _parameter_stderr(factor_cr, undetermined)
+    cov, cov_cr = (np.einsum("rpk,rqk->rpq", f, f) for f in (factor, factor_cr))
     corr = np.stack([_uncertainty.correlation(np.where(np.outer(u, u) & np.eye(P, dtype=bool), np.inf, c))
                      for c, u in zip(cov, undetermined)])
     tau = physical["tau"] if model.delay else np.zeros(n_runs)
@@ -2205,7 +2209,8 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
         independence_p=independence_p,
         stderr={n: sd[:, j] for j, n in enumerate(model.param_names)},
         stderr_cramer_rao={n: sd_cr[:, j] for j, n in enumerate(model.param_names)},
-        covariance=cov, covariance_cramer_rao=cov_cr, correlation=corr, delay_identifiable=identifiable,
+        covariance=cov, covariance_cramer_rao=cov_cr, covariance_factor=factor, covariance_factor_cramer_rao=factor_cr,
+        correlation=corr, delay_identifiable=identifiable,
         log_likelihood=log_likelihood, n_estimated=int(n_estimated), aic=aic, bic=bic,
         x0=beta[:, :n_states], bias=beta[:, beta.shape[1] - channels:],
         input_offset=beta[:, n_states] if cfg.input_offset else None,

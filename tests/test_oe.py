@@ -399,30 +399,29 @@ def test_a_pade_delay_on_a_model_without_one_is_the_model_itself():
         np.testing.assert_array_equal(np.asarray(approximated), np.asarray(plain))
 
 
-def test_a_propagated_error_the_covariance_cannot_hold_is_nan_not_zero():
-    # A review's fit with Kp = 1.7e-55, TL = 6.3e54 (their product what the data fix): the
-    # crossover's g'Cg summed to -1.45 over terms of 1e10, and clipped at 0 it read as exact.
-    from pvid_jax.oe import _delta_stderr
+def test_a_propagated_error_keeps_its_digits_along_a_flat_valley():
+    # A review's fit with Kp = 1.7e-55, TL = 6.3e54 (their product what the data fix): g'Cg
+    # summed to -1.45 over terms of 1e10 and, clipped, read 0. Propagated through the
+    # covariance's factor, |F'g|, it is exact. Here J's singular values are 1 and 1e-7 (the
+    # information's condition 1e14, inside the pseudo-inverse's cutoff) and g is the
+    # well-determined direction, whose variance is s² exactly; g'Cg is 0.3 % off.
+    from pvid_jax import _uncertainty
+    from pvid_jax.oe import _delta_stderr, _parameter_stderr
 
-    rotation = np.array([[np.cos(0.3), -np.sin(0.3)], [np.sin(0.3), np.cos(0.3)]])
-    cov = rotation @ np.diag([4.0, 0.25]) @ rotation.T
-    g = np.array([[1.5, -0.5], [0.0, 0.0]])
-    exact = np.sqrt(4.0 * (rotation[:, 0] @ g[0]) ** 2 + 0.25 * (rotation[:, 1] @ g[0]) ** 2)
-    np.testing.assert_allclose(_delta_stderr(g, np.stack([cov, cov])), [exact, 0.0], rtol=1e-14)
-    # not positive semi-definite by rounding: the sum is -1e-16, not a variance
-    rounded = np.array([[1.0, 1.0], [1.0, 1.0 - 1e-16]])
-    assert np.isnan(_delta_stderr(np.array([1.0, -1.0]), rounded))
-
-
-def test_a_parameter_variance_rounded_below_zero_reads_nan_not_zero():
-    from pvid_jax.oe import _parameter_stderr
-
-    cov = np.array([[[4.0, 0.1, 0.0], [0.1, -1e-30, 0.0], [0.0, 0.0, 0.0]],
-                    [[np.nan] * 3] * 3])  # a run whose covariance could not be formed
-    undetermined = np.array([[False, False, False], [False, True, False]])
-    sd = _parameter_stderr(cov, undetermined)
-    np.testing.assert_array_equal(sd[0], [2.0, np.nan, 0.0])
-    assert np.isinf(sd[1, 1]) and np.isnan(sd[1, 0]) and np.isnan(sd[1, 2])
+    rng = np.random.default_rng(0)
+    basis, _ = np.linalg.qr(rng.standard_normal((400, 2)))
+    rotation = np.array([[np.cos(0.7), -np.sin(0.7)], [np.sin(0.7), np.cos(0.7)]])
+    J = basis @ np.diag([1.0, 1e-7]) @ rotation.T
+    r = rng.standard_normal(400)
+    factor, variance = _uncertainty.cramer_rao_factor(J, r)
+    np.testing.assert_allclose(variance, r @ r / 398, rtol=1e-14)
+    g = np.stack([rotation[:, 0], np.zeros(2)])
+    np.testing.assert_allclose(_delta_stderr(g, np.stack([factor, factor])), [np.sqrt(variance), 0.0], rtol=1e-12)
+    # a parameter's error is its row's norm: the valley's 1e7 times the other's, inf where undetermined
+    sd = _parameter_stderr(np.stack([factor, np.full((2, 2), np.nan)]), np.array([[False, True], [False, False]]))
+    expected = np.sqrt(variance * (np.cos(0.7) ** 2 + np.sin(0.7) ** 2 * 1e14))
+    np.testing.assert_allclose(sd[0, 0], expected, rtol=1e-8)  # s = 1e-7 known to eps·1e7
+    assert np.isinf(sd[0, 1]) and np.all(np.isnan(sd[1]))
 
 
 def test_a_run_too_short_for_its_parameters_is_refused_with_the_count_it_needs():
