@@ -256,12 +256,16 @@ def test_a_parameter_at_its_transforms_limit_is_bounded_over_itself():
     # undetermined and the covariance is conditional on it (the inverse over the others)
     from pvid_jax.oe import _physical_covariances
 
+    def covariances(*args, **kwargs):  # from the factors F, F·Fᵀ
+        cr, mo, undetermined = _physical_covariances(*args, **kwargs)
+        return cr @ cr.T, mo @ mo.T, undetermined
+
     rng = np.random.default_rng(2)
     J_theta = rng.standard_normal((200, 3))
     residual = rng.standard_normal(200)
     s2 = residual @ residual / (200 - 3)
     T = np.diag([2.0, 1e-30, 0.0])
-    cr, mo, undetermined = _physical_covariances(J_theta @ T, residual, T, channels=1, n_linear=0, n_residuals=200)
+    cr, mo, undetermined = covariances(J_theta @ T, residual, T, channels=1, n_linear=0, n_residuals=200)
     kept = J_theta[:, :2]
     np.testing.assert_allclose(cr[:2, :2], s2 * np.linalg.inv(kept.T @ kept), rtol=1e-10)
     assert np.all(cr[2] == 0) and np.all(mo[2] == 0) and undetermined.tolist() == [False, False, True]
@@ -271,13 +275,13 @@ def test_a_parameter_at_its_transforms_limit_is_bounded_over_itself():
     exact = s2 * np.linalg.inv(J_theta.T @ J_theta)
     for pinned in (6.3e-8, 1e-12):
         T = np.diag([2.0, pinned, 0.5])
-        cr, _, undetermined = _physical_covariances(J_theta @ T, residual, T, channels=1, n_linear=0,
+        cr, _, undetermined = covariances(J_theta @ T, residual, T, channels=1, n_linear=0,
                                                     n_residuals=200)
         np.testing.assert_allclose(cr, exact, rtol=1e-9)
         assert not undetermined.any()
     # a (wn, zeta)-like pair with a regular block: T Cov_z T^T, the covariance over theta
     T = np.array([[2.0, 0.0, 0.0], [0.0, 0.5, 0.3], [0.0, -0.2, 0.7]])
-    cr, _, undetermined = _physical_covariances(J_theta @ T, residual, T, pairs=[(1, 2)], channels=1, n_linear=0,
+    cr, _, undetermined = covariances(J_theta @ T, residual, T, pairs=[(1, 2)], channels=1, n_linear=0,
                                                 n_residuals=200)
     np.testing.assert_allclose(cr, s2 * np.linalg.inv(J_theta.T @ J_theta), rtol=1e-10)
     assert not undetermined.any()
