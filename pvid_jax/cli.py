@@ -334,7 +334,7 @@ def fit_oe_summary(runs, *, model: str, delay: str = "cubic", starts: int = 8, c
 
     ``noise_model`` as for fit_oe (:func:`_parse_noise_model` resolves the command's option).
     ``input_offset``: fit_oe's; the offset is then the last parameter, ``"input_offset"``
-    (in the input's units; no standard error, NaN).
+    (in the input's units, with its standard error).
 
     Batches longer than ``chunk`` runs are fitted in groups of ``chunk`` runs (fit_oe's
     ``runs_per_call``: one compilation, the same results) with a progress line per group.
@@ -356,7 +356,7 @@ def fit_oe_summary(runs, *, model: str, delay: str = "cubic", starts: int = 8, c
     if input_offset:
         names.append("input_offset")
         params = np.concatenate([params, fit.input_offset[:, None]], axis=1)
-        stderr = np.concatenate([stderr, np.full((n, 1), np.nan)], axis=1)
+        stderr = np.concatenate([stderr, fit.input_offset_stderr[:, None]], axis=1)
     crossover = fit.crossover()
     messages = ["" if ok else f"the solver did not converge (solver result: {result})"
                 for ok, result in zip(fit.converged, fit.result)]

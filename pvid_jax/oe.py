@@ -347,6 +347,14 @@ def _linearization(z, data, cfg: _Config):
     Open loop, the output is linear in the gain, so its column is the simulated output itself:
     one tangent fewer (32 lanes of the noisy campaign, plain: 11.3 -> 10.5 ms).
     """
+    t, Phi, gram_solve, beta, errors, d_error = _linear_parts(z, data, cfg)
+    return t - Phi @ beta, _projected_jacobian(Phi, gram_solve, d_error), beta, errors
+
+
+def _linear_parts(z, data, cfg: _Config):
+    """:func:`_linearization`'s parts: the whitened target t and linear-parameter columns Phi,
+    Phi's Gram solver, beta, the unwhitened errors and their derivative in z with beta held
+    (before the projection)."""
     z_model, z_noise = z[: cfg.n_model], z[cfg.n_model:]
     first = 1 if cfg.gain_is_linear else 0
     channels_of = lambda x: _channels(jnp.concatenate([z_model[:first], x]), data, cfg, forward_only=True)
@@ -364,7 +372,7 @@ def _linearization(z, data, cfg: _Config):
     if z_noise.shape[0]:
         whiten = lambda x: jnp.concatenate([_whitened(cfg, x, e[:, None], data, c)[:, 0] for c, e in enumerate(errors)])
         d_error = jnp.concatenate([d_model, _forward_mode(whiten, z_noise, 1)[1]], axis=1)
-    return t - Phi @ beta, _projected_jacobian(Phi, gram_solve, d_error), beta, errors
+    return t, Phi, gram_solve, beta, errors, d_error
 
 
 def _simulation_errors(targets, bases, data, cfg: _Config):
@@ -1073,6 +1081,22 @@ def _simulation_batch(z, data, *, cfg):
     return _chunked_map(lambda lane: one(*lane), (z, data), lane_chunk(data["weight"].shape[-1]))
 
 
+@functools.partial(jax.jit, static_argnames=("cfg",), compiler_options=_RUN_ONCE)
+def _offset_column_batch(z, data, *, cfg):
+    """``[runs, channels·N]`` the input offset's whitened column with the other linear
+    parameters' columns and the Jacobian in z projected off it (least squares, as
+    :func:`_gram_solver`): u0's variance is s²/|r|², Morelli's rᵀRr/|r|⁴ (the marginal bound,
+    the nonlinear and the other linear parameters estimated beside it)."""
+    def one(z_run, run_data):
+        _, Phi, _, _, _, d_error = _linear_parts(z_run, run_data, cfg)
+        k = Phi.shape[1] - cfg.channels - 1  # after the initial state, before the biases
+        others = jnp.concatenate([Phi[:, :k], Phi[:, k + 1:], d_error], axis=1)
+        column = Phi[:, k]
+        return column - others @ _least_squares(others, cfg.ridge, static=True)(column)
+
+    return _chunked_map(lambda lane: one(*lane), (z, data), lane_chunk(data["weight"].shape[-1]))
+
+
 # ---------------------------------------------------------------------------------------------
 # initial estimate: ARX -> frequency response -> model parameters at each start delay
 # ---------------------------------------------------------------------------------------------
@@ -1628,8 +1652,13 @@ class OEFit:
         x0: ``[runs, n]`` initial state; bias: ``[runs, channels]`` output bias: the
             estimator's, which minimise the whitened errors (see ``simulated``).
         input_offset: ``[runs]`` the constant added to the input (``fit_oe(...,
-            input_offset=True)``, in the input's units; estimated with x0 and the bias, no
-            standard error), else None.
+            input_offset=True)``, in the input's units), else None: the estimator's, with x0
+            and the bias (``simulated`` refits its own with them, unwhitened).
+            input_offset_stderr, input_offset_stderr_cramer_rao: ``[runs]`` its standard
+            errors (Morelli-corrected, and not), with every other parameter estimated beside
+            it; inf where its column is in the span of the others (a mode near s = 0, a
+            second integrator, makes it so). Under a noise model that nearly integrates an
+            offset is loosely determined, and these say by how much.
         noise_C, noise_D: ``[runs, q+1]``, ``[runs, p+1]`` monic noise polynomials (q^-1).
         names, conditions: per run. settings: the options used.
     """
@@ -1669,6 +1698,8 @@ class OEFit:
     noise_C: np.ndarray
     noise_D: np.ndarray
     input_offset: np.ndarray | None = None
+    input_offset_stderr: np.ndarray | None = None
+    input_offset_stderr_cramer_rao: np.ndarray | None = None
     names: tuple = ()
     conditions: tuple = ()
     settings: dict = field(default_factory=dict)
@@ -1930,9 +1961,12 @@ def fit_oe(
             with the initial state and the bias (linear, projected out): a pilot's trim on an
             integrating model's input, which integrates into a ramp in the output that x0 and
             the bias cannot follow. A trim m0 at the pilot's output ahead of Yc reads as
-            u0 = m0 / Yp(0). Only for an open-loop fit of a model with an integrator and no
-            ``plant``: elsewhere a constant offset settles to a constant, which the output
-            bias already absorbs (so u0 would not be identifiable), and such a call is refused.
+            u0 = m0 / Yp(0) (Yp(0) is known only where Yc's gain is: the fit is of Yp·Yc); u0
+            is as well a constant offset of the error (the display). Only for an open-loop fit
+            of a model with an integrator (with a ``plant`` the model is Yp: an integrating
+            Yp): elsewhere a constant offset settles to a constant, which the output bias
+            already absorbs (so u0 would not be identifiable), and such a call is refused.
+            Its standard errors: ``OEFit.input_offset_stderr``.
 
     Returns:
         :class:`OEFit`.
@@ -2008,6 +2042,8 @@ def fit_oe(
                               **settings),
             (_physical_batch, (z_spec,), dict(model=cfg.model, noise=cfg.noise))]
     z_runs = jax.ShapeDtypeStruct((runs.n_runs, cfg.n_params), np.float64)
+    if cfg.input_offset:
+        jobs.append((_offset_column_batch, (z_runs, data), dict(cfg=cfg)))
     if solver != "lm":  # no best start kept by the solver: the diagnosis will be needed
         jobs.append((_diagnose_batch, (z_runs, data), dict(cfg=cfg)))
     whitened = cfg.noise[1] + cfg.noise[2] > 0  # the simulation's x0 and bias then differ from the fit's
@@ -2048,10 +2084,15 @@ def fit_oe(
             with float64():
                 simulated = np.asarray(_simulation_batch(jnp.asarray(finite_z), data, cfg=cfg))
             simulation_error = np.where(np.isfinite(simulation_error), simulated, simulation_error)
+        offset_column = None
+        if cfg.input_offset:
+            ready[2].result()
+            with float64():
+                offset_column = np.asarray(_offset_column_batch(jnp.asarray(finite_z), data, cfg=cfg))
         ready[1].result()
     return _assemble(runs, cfg, data, z_best, cost_best, code_best, steps[rows, best], cost, start_converged, steps,
                      delays, converged,
-                     residual, simulation_error, beta, jac_z,
+                     residual, simulation_error, beta, jac_z, offset_column,
                      settings=dict(delay=delay, noise_model=noise_model, init=init if isinstance(init, str) else "dict",
                                    starts=int(starts), closed_loop=bool(closed_loop), forcing_enters=forcing_enters,
                                    solver=solver, max_steps=int(max_steps), cost_tol=float(cost_tol),
@@ -2070,9 +2111,6 @@ def check_input_offset(input_offset, model: Model, *, closed_loop: bool, plant) 
     absorbed = "a constant offset settles to a constant there, which the output bias already absorbs"
     if closed_loop:
         raise ValueError(f"an input offset is not estimated in closed loop: inside the loop {absorbed}")
-    if plant is not None:
-        raise ValueError("an input offset is not estimated with a plant: the model is Yp, the output the pilot's, "
-                         "and a trim there is a constant the output bias already absorbs")
     if model.n_integrators == 0:
         raise ValueError(f"an input offset is not estimated for model {model.name!r}, which has no integrator: "
                          f"{absorbed}")
@@ -2136,9 +2174,20 @@ def _physical_covariances(J, residual, T, *, pairs=(), channels, n_linear, n_res
     return M @ cr[:P], M @ mo[:P], undetermined
 
 
+def _offset_stderr(column, residual, *, channels, n_fitted, n_residuals):
+    """(Cramér-Rao, Morelli) standard errors of the input offset from its column with the
+    others projected off (:func:`_offset_column_batch`): inf where nothing is left of it."""
+    if not np.all(np.isfinite(column)) or not column @ column > 0:
+        return (np.inf, np.inf) if np.all(np.isfinite(column)) else (np.nan, np.nan)
+    fit = dict(n_linear=n_fitted - 1, n_residuals=n_residuals)  # the whole fit's dof
+    cr, _ = _uncertainty.cramer_rao_factor(column[:, None], residual, **fit)
+    mo = _uncertainty.morelli_factor(column[:, None], residual, channels=channels, **fit)
+    return float(np.linalg.norm(cr)), float(np.linalg.norm(mo))
+
+
 def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs, start_converged, start_steps, delays,
               converged,
-              residual, simulation_error, beta, jac_z, *, settings):
+              residual, simulation_error, beta, jac_z, offset_column, *, settings):
     model = cfg.model
     n_runs = runs.n_runs
     P = model.n_params
@@ -2156,6 +2205,7 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
     whiteness_p = np.full(n_runs, np.nan)
     independence_p = np.full(n_runs, np.nan)
     log_likelihood = np.full(n_runs, np.nan)
+    offset_sd, offset_sd_cr = np.full(n_runs, np.nan), np.full(n_runs, np.nan)
     n_used = weight.sum(-1)
     pairs = [(model.param_names.index(wn), model.param_names.index(zeta)) for wn, zeta in model.second_order_pairs]
     for i in range(n_runs):
@@ -2181,6 +2231,9 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
         independence_p[i] = _uncertainty.input_independence(by_channel[0], data["u"][i], used,
                                                             lags=_uncertainty.WHITENESS_LAGS)
         log_likelihood[i] = _uncertainty.gaussian_log_likelihood(by_channel, n_used[i], data["scale"][i])
+        if offset_column is not None:
+            offset_sd_cr[i], offset_sd[i] = _offset_stderr(offset_column[i], residual[i], channels=channels,
+                                                           n_fitted=J.shape[1] + n_linear, n_residuals=fitted)
     # a parameter the data do not fix: inf, where the covariance (conditional on it) has 0
     sd, sd_cr = _parameter_stderr(factor, undetermined), _parameter_stderr(factor_cr, undetermined)
     cov, cov_cr = (np.einsum("rpk,rqk->rpq", f, f) for f in (factor, factor_cr))
@@ -2214,5 +2267,7 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
         log_likelihood=log_likelihood, n_estimated=int(n_estimated), aic=aic, bic=bic,
         x0=beta[:, :n_states], bias=beta[:, beta.shape[1] - channels:],
         input_offset=beta[:, n_states] if cfg.input_offset else None,
+        input_offset_stderr=offset_sd if cfg.input_offset else None,
+        input_offset_stderr_cramer_rao=offset_sd_cr if cfg.input_offset else None,
         noise_C=C_D[0], noise_D=C_D[1], names=runs.names, conditions=runs.conditions, settings=settings,
     )

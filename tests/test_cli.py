@@ -342,7 +342,7 @@ def test_fit_input_offset_recovers_an_analytic_trim(tmp_path):
     record = document["runs"][0]
     assert document["settings"]["input_offset"] is True
     assert record["params"]["input_offset"] == pytest.approx(u0, rel=1e-4)
-    assert record["stderr"]["input_offset"] is None
+    assert 0 < record["stderr"]["input_offset"] < 1e-4  # noise-free: the fit's rounding
     assert record["params"]["wc"] == pytest.approx(wc, rel=1e-4)
     assert record["tau"] == pytest.approx(tau, abs=1e-4)
 

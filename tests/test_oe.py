@@ -467,10 +467,28 @@ def test_an_input_offset_and_the_ramp_it_drives_are_recovered():
     assert np.all(fit.vaf > 0.9999)
 
 
+def test_the_input_offsets_standard_error_matches_its_scatter():
+    # 24 realisations of the analytic run, white noise on the output, the default noise model:
+    # measured scatter 5.57e-4, mean reported 4.83e-4 (Cramér-Rao 5.21e-4)
+    from pvid_jax.runs import stack_runs
+
+    clean = crossover_runs(3.0, 0.2, seeds=range(24), input_offset=0.25)
+    rng = np.random.default_rng(7)
+    runs = stack_runs([{"input": u, "output": y + 0.3 * rng.standard_normal(y.size)}
+                       for u, y in zip(clean.input, clean.output)], dt=clean.dt, names=clean.names,
+                      conditions=clean.conditions)
+    fit = fit_oe(runs, model="crossover", starts=2, input_offset=True)
+    assert fit.converged.all()
+    scatter = fit.input_offset.std(ddof=1)
+    assert abs(fit.input_offset.mean() - 0.25) < 3 * scatter / np.sqrt(24)
+    for reported in (fit.input_offset_stderr, fit.input_offset_stderr_cramer_rao):
+        assert 1 / 1.5 < reported.mean() / scatter < 1.5
+
+
 def test_a_pilot_trim_in_the_loop_reads_as_its_input_offset():
     # The independent loop simulator, noise-free, with a constant trim on the stick: fitted
     # from the error to the vehicle output, the offset is the trim over Yp(0) = Kp. Measured:
-    # within 7e-5 and 1.8e-3 of it; without input_offset the VAF fell to -100 and below.
+    # within 7e-5 and 1.8e-3 of it; without input_offset the VAF fell to -33 and -19.
     import independent
 
     trim = 0.5
@@ -484,7 +502,7 @@ def test_a_pilot_trim_in_the_loop_reads_as_its_input_offset():
 
 @pytest.mark.parametrize("options, says", [
     (dict(model="crossover", closed_loop=True), "in closed loop"),
-    (dict(model="precision", plant=([1.0], [1.0, 0.0])), "with a plant"),
+    (dict(model="precision", plant=([1.0], [1.0, 0.0])), "no integrator"),
     (dict(model="precision"), "no integrator"),
     (dict(model="crossover", input_offset_value="yes"), "True or False"),
 ])
