@@ -1168,6 +1168,11 @@ def _fit_summary_text(summary: FitSummary, runs, statistics: dict, comparison: d
              summary.phase_margin_deg[i], summary.tau_e[i], summary.tau[i], summary.vaf[i], summary.r2[i],
              summary.whiteness_p[i], summary.independence_p[i]]
             for i in range(runs.n_runs)]
+    if "input_offset" in summary.param_names:  # --input-offset: u0 and its standard error, input units
+        k = summary.param_names.index("input_offset")
+        header += ["u0", "u0 s.e."]
+        for row, value, error in zip(rows, summary.params[:, k], summary.stderr[:, k]):
+            row += [value, error]
     lines = [report.format_table(header, rows, title=f"pvid fit: model {summary.model}, {runs.n_runs} run(s), "
                                                      f"dt = {runs.dt:.6g} s")]
     header = ["condition", "n", "not conv.", "no wc", "wc mean", "wc std", "PM mean", "tau_e mean", "tau_e std",

@@ -343,6 +343,8 @@ def test_fit_input_offset_recovers_an_analytic_trim(tmp_path):
     assert document["settings"]["input_offset"] is True
     assert record["params"]["input_offset"] == pytest.approx(u0, rel=1e-4)
     assert 0 < record["stderr"]["input_offset"] < 1e-4  # noise-free: the fit's rounding
+    header, _, row = result.stdout.splitlines()[1:4]
+    assert header.split()[-2:] == ["u0", "s.e."] and float(row.split()[-2]) == pytest.approx(u0, rel=1e-3)
     assert record["params"]["wc"] == pytest.approx(wc, rel=1e-4)
     assert record["tau"] == pytest.approx(tau, abs=1e-4)
 
