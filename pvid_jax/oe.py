@@ -1082,17 +1082,15 @@ def _simulation_batch(z, data, *, cfg):
 
 
 @functools.partial(jax.jit, static_argnames=("cfg",), compiler_options=_RUN_ONCE)
-def _offset_column_batch(z, data, *, cfg):
-    """``[runs, channels·N]`` the input offset's whitened column with the other linear
-    parameters' columns and the Jacobian in z projected off it (least squares, as
-    :func:`_gram_solver`): u0's variance is s²/|r|², Morelli's rᵀRr/|r|⁴ (the marginal bound,
-    the nonlinear and the other linear parameters estimated beside it)."""
+def _full_jacobian_batch(z, data, *, cfg):
+    """``[runs, channels·N, P_z + linear]`` the whitened Jacobian over every parameter at z,
+    nothing projected: dt/dz with the linear parameters held, then their columns Phi (initial
+    state, input offset, biases). The input offset's errors are read from it (its marginal
+    bound, :func:`_offset_stderr`); the solver's Kaufman Jacobian projects Phi off with a
+    1e-9 ridge, which would leave directions of Phi below it unprojected."""
     def one(z_run, run_data):
         _, Phi, _, _, _, d_error = _linear_parts(z_run, run_data, cfg)
-        k = Phi.shape[1] - cfg.channels - 1  # after the initial state, before the biases
-        others = jnp.concatenate([Phi[:, :k], Phi[:, k + 1:], d_error], axis=1)
-        column = Phi[:, k]
-        return column - others @ _least_squares(others, cfg.ridge, static=True)(column)
+        return jnp.concatenate([d_error, Phi], axis=1)
 
     return _chunked_map(lambda lane: one(*lane), (z, data), lane_chunk(data["weight"].shape[-1]))
 
@@ -2043,7 +2041,7 @@ def fit_oe(
             (_physical_batch, (z_spec,), dict(model=cfg.model, noise=cfg.noise))]
     z_runs = jax.ShapeDtypeStruct((runs.n_runs, cfg.n_params), np.float64)
     if cfg.input_offset:
-        jobs.append((_offset_column_batch, (z_runs, data), dict(cfg=cfg)))
+        jobs.append((_full_jacobian_batch, (z_runs, data), dict(cfg=cfg)))
     if solver != "lm":  # no best start kept by the solver: the diagnosis will be needed
         jobs.append((_diagnose_batch, (z_runs, data), dict(cfg=cfg)))
     whitened = cfg.noise[1] + cfg.noise[2] > 0  # the simulation's x0 and bias then differ from the fit's
@@ -2084,15 +2082,15 @@ def fit_oe(
             with float64():
                 simulated = np.asarray(_simulation_batch(jnp.asarray(finite_z), data, cfg=cfg))
             simulation_error = np.where(np.isfinite(simulation_error), simulated, simulation_error)
-        offset_column = None
+        full_jacobian = None
         if cfg.input_offset:
             ready[2].result()
             with float64():
-                offset_column = np.asarray(_offset_column_batch(jnp.asarray(finite_z), data, cfg=cfg))
+                full_jacobian = np.asarray(_full_jacobian_batch(jnp.asarray(finite_z), data, cfg=cfg))
         ready[1].result()
     return _assemble(runs, cfg, data, z_best, cost_best, code_best, steps[rows, best], cost, start_converged, steps,
                      delays, converged,
-                     residual, simulation_error, beta, jac_z, offset_column,
+                     residual, simulation_error, beta, jac_z, full_jacobian,
                      settings=dict(delay=delay, noise_model=noise_model, init=init if isinstance(init, str) else "dict",
                                    starts=int(starts), closed_loop=bool(closed_loop), forcing_enters=forcing_enters,
                                    solver=solver, max_steps=int(max_steps), cost_tol=float(cost_tol),
@@ -2174,20 +2172,27 @@ def _physical_covariances(J, residual, T, *, pairs=(), channels, n_linear, n_res
     return M @ cr[:P], M @ mo[:P], undetermined
 
 
-def _offset_stderr(column, residual, *, channels, n_fitted, n_residuals):
-    """(Cramér-Rao, Morelli) standard errors of the input offset from its column with the
-    others projected off (:func:`_offset_column_batch`): inf where nothing is left of it."""
-    if not np.all(np.isfinite(column)) or not column @ column > 0:
-        return (np.inf, np.inf) if np.all(np.isfinite(column)) else (np.nan, np.nan)
-    fit = dict(n_linear=n_fitted - 1, n_residuals=n_residuals)  # the whole fit's dof
-    cr, _ = _uncertainty.cramer_rao_factor(column[:, None], residual, **fit)
-    mo = _uncertainty.morelli_factor(column[:, None], residual, channels=channels, **fit)
-    return float(np.linalg.norm(cr)), float(np.linalg.norm(mo))
+def _offset_stderr(M, residual, k: int, *, channels, n_residuals):
+    """(Cramér-Rao, Morelli) standard errors of the input offset, column k of the Jacobian M
+    over every parameter (:func:`_full_jacobian_batch`): the bounds of the whole least-squares
+    problem, its columns equilibrated, with :mod:`~pvid_jax._uncertainty`'s cut; inf where
+    the data do not fix the offset (its column in the span of the others)."""
+    if not (np.all(np.isfinite(M)) and np.all(np.isfinite(residual))):
+        return np.nan, np.nan
+    norms = np.linalg.norm(M, axis=0)
+    norms = np.where(norms > 0, norms, 1.0)
+    M = M / norms
+    if _uncertainty.undetermined(M)[k]:
+        return np.inf, np.inf
+    fit = dict(n_residuals=n_residuals)  # M holds every parameter: the fit's dof
+    cr, _ = _uncertainty.cramer_rao_factor(M, residual, **fit)
+    mo = _uncertainty.morelli_factor(M, residual, channels=channels, **fit)
+    return float(np.linalg.norm(cr[k]) / norms[k]), float(np.linalg.norm(mo[k]) / norms[k])
 
 
 def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs, start_converged, start_steps, delays,
               converged,
-              residual, simulation_error, beta, jac_z, offset_column, *, settings):
+              residual, simulation_error, beta, jac_z, full_jacobian, *, settings):
     model = cfg.model
     n_runs = runs.n_runs
     P = model.n_params
@@ -2206,6 +2211,7 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
     independence_p = np.full(n_runs, np.nan)
     log_likelihood = np.full(n_runs, np.nan)
     offset_sd, offset_sd_cr = np.full(n_runs, np.nan), np.full(n_runs, np.nan)
+    n_states = beta.shape[1] - channels - int(cfg.input_offset)
     n_used = weight.sum(-1)
     pairs = [(model.param_names.index(wn), model.param_names.index(zeta)) for wn, zeta in model.second_order_pairs]
     for i in range(n_runs):
@@ -2231,9 +2237,9 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
         independence_p[i] = _uncertainty.input_independence(by_channel[0], data["u"][i], used,
                                                             lags=_uncertainty.WHITENESS_LAGS)
         log_likelihood[i] = _uncertainty.gaussian_log_likelihood(by_channel, n_used[i], data["scale"][i])
-        if offset_column is not None:
-            offset_sd_cr[i], offset_sd[i] = _offset_stderr(offset_column[i], residual[i], channels=channels,
-                                                           n_fitted=J.shape[1] + n_linear, n_residuals=fitted)
+        if full_jacobian is not None:
+            offset_sd_cr[i], offset_sd[i] = _offset_stderr(full_jacobian[i], residual[i], cfg.n_params + n_states,
+                                                           channels=channels, n_residuals=fitted)
     # a parameter the data do not fix: inf, where the covariance (conditional on it) has 0
     sd, sd_cr = _parameter_stderr(factor, undetermined), _parameter_stderr(factor_cr, undetermined)
     cov, cov_cr = (np.einsum("rpk,rqk->rpq", f, f) for f in (factor, factor_cr))
@@ -2249,7 +2255,6 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
         identifiable = (worst <= 0.95) & (sd[:, t] <= 0.5 * tau) & (tau >= 0.1 * runs.dt)
     else:
         identifiable = np.zeros(n_runs, bool)
-    n_states = beta.shape[1] - channels - int(cfg.input_offset)
     n_estimated = z_best.shape[1] + n_linear
     aic, bic = _uncertainty.information_criteria(log_likelihood, n_estimated, channels * n_used)
     simulated = np.where(weight[:, None, :] > 0, data["y"] - simulation_error, np.nan)  # the samples vaf reads

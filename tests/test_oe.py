@@ -485,6 +485,27 @@ def test_the_input_offsets_standard_error_matches_its_scatter():
         assert 1 / 1.5 < reported.mean() / scatter < 1.5
 
 
+def test_the_input_offsets_error_is_the_whole_problems_bound_where_its_columns_nearly_align():
+    # A review found the first version low by up to 79 % on campaign runs (run 7: 0.532
+    # against 2.551): its projection carried the solver's 1e-9 ridge, which leaves directions
+    # below it unprojected. Here two columns differ by 1e-6 (equilibrated eigenvalue 5e-13):
+    # the bound is s²·inv(MᵀM)[k, k] (from M's QR); a column in the span of the others has none (inf).
+    from pvid_jax.oe import _offset_stderr
+
+    rng = np.random.default_rng(3)
+    M = rng.standard_normal((500, 4))
+    M[:, 1] = M[:, 0] + 1e-6 * rng.standard_normal(500)
+    M[:, 3] = 0.6 * M[:, 1] + 0.8 * rng.standard_normal(500)
+    residual = rng.standard_normal(500)
+    s2 = residual @ residual / (500 - 4)
+    inverse_R = np.linalg.inv(np.linalg.qr(M)[1])  # inv(MᵀM) = R⁻¹R⁻ᵀ, without forming MᵀM
+    for k in (1, 3):
+        cr, _ = _offset_stderr(M, residual, k, channels=1, n_residuals=500)
+        np.testing.assert_allclose(cr, np.sqrt(s2 * inverse_R[k] @ inverse_R[k]), rtol=1e-8)
+    M[:, 3] = M[:, 0] - 2.0 * M[:, 2]
+    assert _offset_stderr(M, residual, 3, channels=1, n_residuals=500) == (np.inf, np.inf)
+
+
 def test_a_pilot_trim_in_the_loop_reads_as_its_input_offset():
     # The independent loop simulator, noise-free, with a constant trim on the stick: fitted
     # from the error to the vehicle output, the offset is the trim over Yp(0) = Kp. Measured:
