@@ -324,7 +324,8 @@ def test_fit_json_document_and_report(campaign_folder, clean_campaign, tmp_path)
 
 
 def test_fit_input_offset_recovers_an_analytic_trim(tmp_path):
-    # y = wc/s e^{-tau s}(e + u0): the offset's ramp, in the JSON as the last parameter
+    # y = wc/s e^{-tau s}(e + u0): the offset's ramp, in the JSON as the last parameter. Without
+    # the offset, on tests/analytic.py's runs (wc 3, u0 0.25): wc 2.74-3.41, VAF 0.20-0.30.
     dt, n, wc, tau, u0 = 0.05, 800, 2.0, 0.25, -0.4
     t = np.arange(n) * dt
     omega = np.array([0.35, 0.9, 1.7, 2.9, 4.6])

@@ -455,18 +455,6 @@ def test_a_run_whose_input_or_output_is_constant_is_refused_by_name():
         fit_oe(flat, model="crossover", starts=2)
 
 
-def test_an_input_offset_and_the_ramp_it_drives_are_recovered():
-    # y = wc/s e^{-tau s}(u + u0), written analytically: the offset integrates into a ramp that
-    # x0 and the bias cannot follow (without input_offset: wc 2.74-3.41, VAF 0.20-0.30)
-    runs = crossover_runs(3.0, 0.2, seeds=[0, 1, 2], input_offset=0.25)
-    fit = fit_oe(runs, model="crossover", noise_model=None, starts=2, input_offset=True)
-    assert fit.converged.all()
-    np.testing.assert_allclose(fit.input_offset, 0.25, rtol=1e-4)  # measured: 2e-6
-    np.testing.assert_allclose(fit.params["wc"], 3.0, rtol=1e-4)
-    np.testing.assert_allclose(fit.tau, 0.2, atol=1e-4)
-    assert np.all(fit.vaf > 0.9999)
-
-
 def test_the_input_offsets_standard_error_matches_its_scatter():
     # 24 realisations of the analytic run, white noise on the output, the default noise model:
     # measured scatter 5.57e-4, mean reported 4.83e-4 (Cramér-Rao 5.21e-4)
