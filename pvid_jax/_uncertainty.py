@@ -219,9 +219,9 @@ def morelli_factor(jacobian, residual, *, channels: int = 1, lags: int | None = 
 
 
 def undetermined(jacobian) -> np.ndarray:
-    """``[P]`` bool: parameters with a share in the null space of JᵀJ (as the pseudo-inverse
-    of :func:`_kept_svd` cuts it), which the data do not fix: their
-    variance is infinite, where the pseudo-inverse would put 0."""
+    """``[P]`` bool: parameters with a share in the null space of J (the singular values
+    :func:`_kept_svd` cuts), which the data do not fix: their variance is infinite, where the
+    pseudo-inverse would put 0."""
     _, inverse_s, V = _kept_svd(jacobian)
     return np.sum(V[:, inverse_s == 0] ** 2, axis=1) > NULL_SHARE
 
