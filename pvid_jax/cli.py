@@ -955,20 +955,21 @@ def _fit_settings(args, plant) -> dict:
         "manifest": args.manifest, "columns": args.columns, "dt": args.dt, "delimiter": args.delimiter,
         "model": args.model, "delay": args.delay, "plant": None if plant is None else
         {"num": plant[0].tolist(), "den": plant[1].tolist()}, "closed_loop": args.closed_loop,
-        "starts": args.starts, "input_offset": args.input_offset, "allow_unconverged": args.allow_unconverged, "skip_bad": args.skip_bad,
+        "starts": args.starts, "input_offset": args.input_offset, "allow_unconverged": args.allow_unconverged,
+        "skip_bad": args.skip_bad,
         "json": args.json, "report": args.report, "time_histories": args.time_histories,
         "frequencies": args.frequencies, "window": args.window,
     }
 
 
-def _check_input_offset_option(model: str, *, closed_loop: bool, plant) -> None:
+def _check_input_offset_option(model: str, *, closed_loop: bool) -> None:
     from pvid_jax.models import get_model
     from pvid_jax.oe import check_input_offset
 
     if model.startswith("arx:"):
         raise UsageError(f"--input-offset applies to the output-error models; {model}'s constant term is one already")
     try:
-        check_input_offset(True, get_model(model), closed_loop=closed_loop, plant=plant)
+        check_input_offset(True, get_model(model), closed_loop=closed_loop)
     except ValueError as error:
         raise UsageError(f"--input-offset: {error}") from None
 
@@ -1043,7 +1044,7 @@ def fit_command(args) -> int:
         raise UsageError(f"--closed-loop applies to the output-error models, not to {model}")
     noise_model = _parse_noise_model(args.noise_model, model)
     if args.input_offset:
-        _check_input_offset_option(model, closed_loop=args.closed_loop, plant=plant)
+        _check_input_offset_option(model, closed_loop=args.closed_loop)
     frequencies = None if args.frequencies is None else parse_frequencies(args.frequencies)
     _check_output(args.json, "--json", folder=False)
     _check_output(args.report, "--report", folder=True)

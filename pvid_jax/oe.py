@@ -2007,7 +2007,7 @@ def fit_oe(
     if burn_in is not None and not (finite_real(burn_in) and burn_in >= 0):
         raise ValueError(f"burn_in must be a finite number of seconds >= 0 (or None); got {burn_in!r}")
     plant_key = None if plant is None else _plant_key(plant)
-    check_input_offset(input_offset, cfg_model, closed_loop=closed_loop, plant=plant_key)
+    check_input_offset(input_offset, cfg_model, closed_loop=closed_loop)
     cfg = _Config(model=cfg_model, hold=hold, pade_order=pade_order, noise=noise, closed_loop=bool(closed_loop),
                   forcing_enters=forcing_enters, plant=plant_key, loop_pade_order=int(loop_pade_order),
                   dt=float(runs.dt), ridge=1e-9, input_offset=bool(input_offset))
@@ -2099,7 +2099,7 @@ def fit_oe(
                                    devices=None if device_list is None else len(device_list)))
 
 
-def check_input_offset(input_offset, model: Model, *, closed_loop: bool, plant) -> None:
+def check_input_offset(input_offset, model: Model, *, closed_loop: bool) -> None:
     """Refuse ``fit_oe(..., input_offset=...)`` where it is not a bool, or where a constant
     input offset would not be identifiable: it settles to a constant there, the output bias."""
     if not isinstance(input_offset, (bool, np.bool_)):
