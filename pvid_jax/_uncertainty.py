@@ -102,17 +102,18 @@ def input_independence(error, u, used, *, lags: int, fitted: int = 0) -> float:
     return float(stats.chi2.sf(q, max(rank - fitted, 1)))
 
 
-def _kept_svd(J):
-    """J = U·diag(s)·Vᵀ (thin) and ``[P]`` 1/s, 0 where s² is at most RCOND of the largest
-    (the pseudo-inverse's cut, and :func:`undetermined`'s). From J itself, not JᵀJ, whose
-    forming loses a small singular value's digits (s = 1e-7 beside 1: 2 % of s²)."""
+def kept_svd(J):
+    """(U, ``[P]`` 1/s, V) of J = U·diag(s)·Vᵀ (thin), 1/s 0 where s² is at most RCOND of the
+    largest (the pseudo-inverse's cut, and :func:`undetermined`'s). From J itself, not JᵀJ,
+    whose forming loses a small singular value's digits (s = 1e-7 beside 1: 2 % of s²). The
+    functions below take it as ``svd=`` where the caller has it, so J is decomposed once."""
     U, s, Vt = np.linalg.svd(np.asarray(J, float), full_matrices=False)
     kept = s**2 > RCOND * np.max(s) ** 2
     return U, np.where(kept, 1.0 / np.where(kept, s, 1.0), 0.0), Vt.T
 
 
-def cramer_rao_factor(jacobian, residual, *, n_linear: int = 0, n_residuals: int | None = None):
-    """``[P, P]`` F with F·Fᵀ = s² (JᵀJ)⁺ (V·diag(s/σ), :func:`_kept_svd`) and s², the
+def cramer_rao_factor(jacobian, residual, *, n_linear: int = 0, n_residuals: int | None = None, svd=None):
+    """``[P, P]`` F with F·Fᵀ = s² (JᵀJ)⁺ (V·diag(s/σ), :func:`kept_svd`) and s², the
     residual variance on N - P - n_linear dof, N the ``n_residuals`` fitted (the rows M of J by
     default; rows of zero weight, padding and burn-in, are not residuals).
 
@@ -124,7 +125,7 @@ def cramer_rao_factor(jacobian, residual, *, n_linear: int = 0, n_residuals: int
     m = m if n_residuals is None else int(n_residuals)
     dof = max(m - p - n_linear, 1)
     variance = float(r @ r) / dof
-    _, inverse_s, V = _kept_svd(J)
+    _, inverse_s, V = kept_svd(J) if svd is None else svd
     return np.sqrt(variance) * V * inverse_s, variance
 
 
@@ -170,9 +171,9 @@ def morelli(jacobian, residual, **options):
 
 
 def morelli_factor(jacobian, residual, *, channels: int = 1, lags: int | None = None, n_linear: int = 0,
-                   n_residuals: int | None = None):
+                   n_residuals: int | None = None, svd=None):
     """``[P, P]`` F with F·Fᵀ Morelli's covariance for coloured residuals (see module doc).
-    With J = U·diag(σ)·Vᵀ (:func:`_kept_svd`) it is V σ⁻¹ W_U σ⁻¹ Vᵀ, W_U the tapered double
+    With J = U·diag(σ)·Vᵀ (:func:`kept_svd`) it is V σ⁻¹ W_U σ⁻¹ Vᵀ, W_U the tapered double
     sum over U's orthonormal columns (well scaled, where J's columns may span decades), and
     F = V σ⁻¹ K with K·Kᵀ = W_U (its eigenvalues that rounding leaves below 0 cut: the sum
     is positive semi-definite, the Bartlett taper's spectrum being non-negative).
@@ -194,7 +195,7 @@ def morelli_factor(jacobian, residual, *, channels: int = 1, lags: int | None = 
     if m % channels:
         raise ValueError(f"{m} residuals do not split into {channels} channels of equal length")
     length = m // channels
-    U, inverse_s, V = _kept_svd(J)
+    U, inverse_s, V = kept_svd(J) if svd is None else svd
     rs, Us = r.reshape(channels, length), U.reshape(channels, length, p)
     fitted = m if n_residuals is None else int(n_residuals)
     dof_scale = fitted / max(fitted - p - n_linear, 1)
@@ -218,11 +219,11 @@ def morelli_factor(jacobian, residual, *, channels: int = 1, lags: int | None = 
     return V @ (inverse_s[:, None] * vectors * np.sqrt(np.clip(eigenvalues, 0.0, None)))
 
 
-def undetermined(jacobian) -> np.ndarray:
+def undetermined(jacobian, svd=None) -> np.ndarray:
     """``[P]`` bool: parameters with a share in the null space of J (the singular values
-    :func:`_kept_svd` cuts), which the data do not fix: their variance is infinite, where the
+    :func:`kept_svd` cuts), which the data do not fix: their variance is infinite, where the
     pseudo-inverse would put 0."""
-    _, inverse_s, V = _kept_svd(jacobian)
+    _, inverse_s, V = kept_svd(jacobian) if svd is None else svd
     return np.sum(V[:, inverse_s == 0] ** 2, axis=1) > NULL_SHARE
 
 

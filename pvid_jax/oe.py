@@ -2153,7 +2153,8 @@ def _physical_covariances(J, residual, T, *, pairs=(), channels, n_linear, n_res
     columns = np.linalg.norm(J[:, :P], axis=0)
     paired = np.zeros(P, bool)
     paired[[k for pair in pairs for k in pair]] = True
-    undetermined = _uncertainty.undetermined(J)[:P]
+    svd = _uncertainty.kept_svd(J)
+    undetermined = _uncertainty.undetermined(J, svd)[:P]
     # undetermined over z because its own column is small (not a valley, whose columns are O(1))
     pinned = (undetermined & (columns <= PINNED_COLUMN * np.max(columns)) & ~paired
               & (np.diagonal(T) != 0) & (columns > 0))
@@ -2166,9 +2167,10 @@ def _physical_covariances(J, residual, T, *, pairs=(), channels, n_linear, n_res
         J = J.copy()
         J[:, k] *= factor
         M[:, k] = np.eye(P)[:, k] * (np.diagonal(T)[k] * factor)  # dθ/du
-        undetermined = _uncertainty.undetermined(J)[:P]
-    cr, _ = _uncertainty.cramer_rao_factor(J, residual, **fit)
-    mo = _uncertainty.morelli_factor(J, residual, channels=channels, **fit)
+        svd = _uncertainty.kept_svd(J)
+        undetermined = _uncertainty.undetermined(J, svd)[:P]
+    cr, _ = _uncertainty.cramer_rao_factor(J, residual, svd=svd, **fit)
+    mo = _uncertainty.morelli_factor(J, residual, channels=channels, svd=svd, **fit)
     return M @ cr[:P], M @ mo[:P], undetermined
 
 
@@ -2182,9 +2184,10 @@ def _offset_stderr(M, residual, k: int, *, channels, n_residuals):
     norms = np.linalg.norm(M, axis=0)
     norms = np.where(norms > 0, norms, 1.0)
     M = M / norms
-    if _uncertainty.undetermined(M)[k]:
+    svd = _uncertainty.kept_svd(M)
+    if _uncertainty.undetermined(M, svd)[k]:
         return np.inf, np.inf
-    fit = dict(n_residuals=n_residuals)  # M holds every parameter: the fit's dof
+    fit = dict(n_residuals=n_residuals, svd=svd)  # M holds every parameter: the fit's dof
     cr, _ = _uncertainty.cramer_rao_factor(M, residual, **fit)
     mo = _uncertainty.morelli_factor(M, residual, channels=channels, **fit)
     return float(np.linalg.norm(cr[k]) / norms[k]), float(np.linalg.norm(mo[k]) / norms[k])
