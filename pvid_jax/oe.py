@@ -1071,12 +1071,17 @@ def _diagnose_batch(z, data, *, cfg):
 
 
 @functools.partial(jax.jit, static_argnames=("cfg",), compiler_options=_RUN_ONCE)
-def _simulation_batch(z, data, *, cfg):
-    """:func:`_simulation_errors` ``[runs, channels, N]`` at each run's fitted z ``[runs, P]``:
-    once per fit, not in the solver's loop (there it made a linearisation about 30 % dearer)."""
+def _final_batch(z, data, *, cfg):
+    """At each run's fitted z ``[runs, P]``: the whitened linear-parameter columns Phi
+    (:func:`_system`), to project the Jacobian exactly (:func:`_projected_exactly`), and for a
+    whitened fit the errors of the simulation (:func:`_simulation_errors`; None without a
+    noise model, where they are the fit's own). Once per fit, not in the solver's loop (the
+    simulation's errors there made a linearisation about 30 % dearer)."""
+    whitened = cfg.noise[1] + cfg.noise[2] > 0
+
     def one(z_run, run_data):
-        _, _, targets, bases = _system(z_run, run_data, cfg)
-        return _simulation_errors(targets, bases, run_data, cfg)
+        _, Phi, targets, bases = _system(z_run, run_data, cfg)
+        return Phi, _simulation_errors(targets, bases, run_data, cfg) if whitened else None
 
     return _chunked_map(lambda lane: one(*lane), (z, data), lane_chunk(data["weight"].shape[-1]))
 
@@ -1086,8 +1091,8 @@ def _full_jacobian_batch(z, data, *, cfg):
     """``[runs, channels·N, P_z + linear]`` the whitened Jacobian over every parameter at z,
     nothing projected: dt/dz with the linear parameters held, then their columns Phi (initial
     state, input offset, biases). The input offset's errors are read from it (its marginal
-    bound, :func:`_offset_stderr`); the solver's Kaufman Jacobian projects Phi off with a
-    1e-9 ridge, which would leave directions of Phi below it unprojected."""
+    bound, :func:`_offset_stderr`): the projected Jacobian has mixed the offset's column
+    with z's."""
     def one(z_run, run_data):
         _, Phi, _, _, _, d_error = _linear_parts(z_run, run_data, cfg)
         return jnp.concatenate([d_error, Phi], axis=1)
@@ -2044,9 +2049,7 @@ def fit_oe(
         jobs.append((_full_jacobian_batch, (z_runs, data), dict(cfg=cfg)))
     if solver != "lm":  # no best start kept by the solver: the diagnosis will be needed
         jobs.append((_diagnose_batch, (z_runs, data), dict(cfg=cfg)))
-    whitened = cfg.noise[1] + cfg.noise[2] > 0  # the simulation's x0 and bias then differ from the fit's
-    if whitened:
-        jobs.append((_simulation_batch, (z_runs, data), dict(cfg=cfg)))
+    jobs.append((_final_batch, (z_runs, data), dict(cfg=cfg)))
     estimate = functools.partial(_initial_estimates, runs, cfg, init=init, starts=int(starts), delay_range=delay_range,
                                  init_entry=init_entry)
     # a given start is checked before anything compiles (a bad one left a compilation running)
@@ -2077,11 +2080,12 @@ def fit_oe(
             diagnosis = [np.where(redo.reshape((-1,) + (1,) * (d.ndim - 1)), np.asarray(a), d)
                          for d, a in zip(diagnosis, again)]
         residual, jac_z, beta, simulation_error = diagnosis
-        if whitened:
-            ready[-1].result()
-            with float64():
-                simulated = np.asarray(_simulation_batch(jnp.asarray(finite_z), data, cfg=cfg))
-            simulation_error = np.where(np.isfinite(simulation_error), simulated, simulation_error)
+        ready[-1].result()
+        with float64():
+            columns, simulated = _final_batch(jnp.asarray(finite_z), data, cfg=cfg)
+        columns = np.asarray(columns)
+        if simulated is not None:  # whitened: the simulation's x0 and bias differ from the fit's
+            simulation_error = np.where(np.isfinite(simulation_error), np.asarray(simulated), simulation_error)
         full_jacobian = None
         if cfg.input_offset:
             ready[2].result()
@@ -2090,7 +2094,7 @@ def fit_oe(
         ready[1].result()
     return _assemble(runs, cfg, data, z_best, cost_best, code_best, steps[rows, best], cost, start_converged, steps,
                      delays, converged,
-                     residual, simulation_error, beta, jac_z, full_jacobian,
+                     residual, simulation_error, beta, jac_z, columns, full_jacobian,
                      settings=dict(delay=delay, noise_model=noise_model, init=init if isinstance(init, str) else "dict",
                                    starts=int(starts), closed_loop=bool(closed_loop), forcing_enters=forcing_enters,
                                    solver=solver, max_steps=int(max_steps), cost_tol=float(cost_tol),
@@ -2126,6 +2130,26 @@ def _best_starts(cfg: _Config, z, cost, code, burn_in: float):
     code = np.where(represented, code, _RESULT_NAMES.index("delay_beyond_pade_range"))
     code = np.where(within, code, _RESULT_NAMES.index("delay_beyond_burn_in"))
     return best, code, finite & (code == _RESULT_NAMES.index("successful"))
+
+
+def _projected_exactly(Phi, J):
+    """J ``[M, P]`` projected off the span of Phi's columns ``[M, L]``, through an orthonormal
+    basis of it: Phi's left singular vectors, its columns equilibrated, those with s² at most
+    :data:`~pvid_jax._uncertainty.RCOND` of the largest taken as its null space.
+
+    The solver's Kaufman Jacobian projects with a ridge of 1e-9 on Phi's equilibrated Gram
+    matrix, which steadies its steps but leaves Phi's directions below it unprojected: an
+    initial state nearly collinear with another and the bias (s² 1e-10 of the largest) was
+    taken as known, and the bounds of the parameters beside it came out low (heavy campaign
+    run 10's ωn, in z: 13.9 against 85.7 from the whole problem's Jacobian [dt/dz, Phi]).
+    Projecting J again is enough: J = dt/dz - Phi·c for some c, whose share this removes.
+    In NumPy, as a batched LAPACK call inside a compiled loop can deadlock (README)."""
+    if not (np.all(np.isfinite(Phi)) and np.all(np.isfinite(J))):
+        return np.full_like(J, np.nan)
+    norms = np.linalg.norm(Phi, axis=0)
+    basis, s, _ = np.linalg.svd(Phi / np.where(norms > 0, norms, 1.0), full_matrices=False)
+    basis = basis[:, s**2 > _uncertainty.RCOND * s[0] ** 2]
+    return J - basis @ (basis.T @ J)
 
 
 PINNED_COLUMN = 1e-4
@@ -2195,7 +2219,7 @@ def _offset_stderr(M, residual, k: int, *, channels, n_residuals):
 
 def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs, start_converged, start_steps, delays,
               converged,
-              residual, simulation_error, beta, jac_z, full_jacobian, *, settings):
+              residual, simulation_error, beta, jac_z, columns, full_jacobian, *, settings):
     model = cfg.model
     n_runs = runs.n_runs
     P = model.n_params
@@ -2218,7 +2242,7 @@ def _assemble(runs, cfg, data, z_best, cost_best, code_best, steps, start_costs,
     n_used = weight.sum(-1)
     pairs = [(model.param_names.index(wn), model.param_names.index(zeta)) for wn, zeta in model.second_order_pairs]
     for i in range(n_runs):
-        J = jac_z[i]
+        J = _projected_exactly(columns[i], jac_z[i])
         if not np.all(np.isfinite(J)) or not np.all(np.isfinite(residual[i])):
             continue
         fitted = int(round(channels * n_used[i]))  # not the padding and burn-in rows

@@ -494,6 +494,29 @@ def test_the_input_offsets_error_is_the_whole_problems_bound_where_its_columns_n
     assert _offset_stderr(M, residual, 3, channels=1, n_residuals=500) == (np.inf, np.inf)
 
 
+def test_the_jacobian_is_projected_off_nearly_collinear_linear_columns_exactly():
+    # The solver's projection carries a 1e-9 ridge on the equilibrated Gram matrix: a column
+    # 1e-6 from another (s² 6e-13 of the largest) is left unprojected there (4 % of the
+    # projected J here). The exact projection equals scipy's pivoted-QR least squares (gelsy), and an
+    # exactly dependent column (a - b) adds nothing.
+    import scipy.linalg
+
+    from pvid_jax._numerics import float64
+    from pvid_jax.oe import _gram_solver, _projected_exactly, _projected_jacobian
+
+    rng = np.random.default_rng(5)
+    a, b, c = 1e3 * rng.standard_normal(400), rng.standard_normal(400), rng.standard_normal(400)
+    Phi = np.c_[a, b, a + 1e-3 * c, 1e-3 * a - b]
+    J = rng.standard_normal((400, 3)) + Phi[:, :3] @ rng.standard_normal((3, 3))
+    expected = J - Phi @ scipy.linalg.lstsq(Phi, J, cond=1e-12, lapack_driver="gelsy")[0]
+    projected = _projected_exactly(Phi, J)
+    np.testing.assert_allclose(projected, expected, atol=1e-9 * np.abs(J).max())
+    assert np.abs(np.c_[a, b, c].T @ projected).max() < 1e-8 * np.abs(J).max() * np.linalg.norm(a)
+    with float64():
+        ridged = np.asarray(_projected_jacobian(Phi, _gram_solver(Phi, 1e-9), J))
+    assert np.linalg.norm(ridged - expected) > 0.01 * np.linalg.norm(expected)
+
+
 def test_a_pilot_trim_in_the_loop_reads_as_its_input_offset():
     # The independent loop simulator, noise-free, with a constant trim on the stick: fitted
     # from the error to the vehicle output, the offset is the trim over Yp(0) = Kp. Measured:

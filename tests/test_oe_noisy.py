@@ -110,13 +110,31 @@ def test_reported_standard_errors_match_the_scatter(white, corrected):
         assert np.all((1 / 1.5 <= ratio) & (ratio <= 1.5)), (key, ratio)
 
 
-def test_campaign_default_beats_arx8():
-    # Issue 3 target 3 on 12 runs of the default campaign (remnant and gusts, 8 '3g' + 4
-    # 'level'): the default fit's median and 90th-percentile crossover errors are no worse
-    # than ARX entry 8's on the same runs, and every run converges. Full campaign (README):
-    # 9.97 % / 17.1 % vs 11.0 % / 30.5 %, 43/43 converged.
+@pytest.fixture(scope="module")
+def heavy():
+    """12 runs of the default campaign (remnant and gusts, 8 '3g' + 4 'level'), the default
+    fit, and what fit_oe handed to its result's assembly (the fit's z, data and settings)."""
+    from pvid_jax import oe
+
+    captured = {}
+    assemble = oe._assemble
+
+    def capture(runs, cfg, data, z, *args, **kwargs):
+        captured.update(cfg=cfg, data=data, z=np.array(z))
+        return assemble(runs, cfg, data, z, *args, **kwargs)
+
     runs = synthetic.campaign().select(list(range(8)) + list(range(33, 37)))
-    fit = fit_oe(runs, model="precision-k/s")
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(oe, "_assemble", capture)
+        fit = fit_oe(runs, model="precision-k/s")
+    return runs, fit, captured
+
+
+def test_campaign_default_beats_arx8(heavy):
+    # Issue 3 target 3 on the 12 runs: the default fit's median and 90th-percentile crossover
+    # errors are no worse than ARX entry 8's on the same runs, and every run converges. Full
+    # campaign (README): 9.97 % / 17.1 % vs 11.0 % / 30.5 %, 43/43 converged.
+    runs, fit, _ = heavy
     assert np.all(fit.converged)
     damped = fit.params["wn"] * np.sqrt(np.clip(1 - fit.params["zeta"] ** 2, 0, None))
     assert np.all(damped < np.pi / runs.dt)  # no mode beyond the Nyquist frequency (aliased)
@@ -129,6 +147,37 @@ def test_campaign_default_beats_arx8():
     values = np.stack([fit.params[n] for n in fit.model.param_names])
     stderr = np.stack([fit.stderr[n] for n in fit.model.param_names])
     assert np.all(stderr > 0) and np.all(np.isinf(stderr[values == 0]))
+
+
+def test_parameter_errors_are_the_whole_problems_bound_where_the_initial_state_is_ill_conditioned(heavy):
+    # Campaign runs 1, 5 and 7: a slow lag beside the integrator (run 1, TI 5e6 s), or a
+    # neuromuscular mode split into a slow and a fast real pole (5, 7), leave the initial
+    # state's columns nearly collinear. The solver's Kaufman Jacobian projects them off with a
+    # 1e-9 ridge; its bounds were low (run 1's Kp 6.8e9 against 9.3e10, run 5's wn 5.5 times
+    # low). The reference: the Cramér-Rao bound of the whole least-squares problem, every
+    # parameter estimated, from the QR of its Jacobian [dt/dz, Phi] with nothing projected,
+    # carried to θ through dθ/dz.
+    import jax.numpy as jnp
+
+    from pvid_jax import oe
+    from pvid_jax._numerics import float64
+
+    _, fit, captured = heavy
+    cfg, data, z = captured["cfg"], captured["data"], captured["z"]
+    for i in (1, 5, 7):
+        with float64():
+            run = {k: jnp.asarray(np.asarray(v)[i]) for k, v in data.items()}
+            t, Phi, _, beta, _, d_error = map(np.asarray, oe._linear_parts(jnp.asarray(z[i]), run, cfg))
+            T = np.asarray(oe._physical_batch(jnp.asarray(z[[i, i]]), model=cfg.model, noise=cfg.noise)[1])[0]
+        M = np.c_[d_error, Phi]
+        residual = t - Phi @ beta
+        s2 = residual @ residual / (np.asarray(data["weight"])[i].sum() - M.shape[1])
+        norms = np.linalg.norm(M, axis=0)
+        inverse_R = np.linalg.inv(np.linalg.qr(M / norms)[1]) / norms[:, None]  # inv(MᵀM) = R⁻¹R⁻ᵀ
+        P = T.shape[0]
+        reference = np.sqrt(s2 * np.sum((T @ inverse_R[:P]) ** 2, axis=1))
+        reported = [fit.stderr_cramer_rao[name][i] for name in fit.model.param_names]
+        np.testing.assert_allclose(reported, reference, rtol=1e-3)  # rounding at cond ~1e6: 2e-4
 
 
 def test_light_campaign_meets_the_aim():
@@ -223,3 +272,4 @@ def test_precision_loop_from_an_independent_simulator(independent_runs, closed_l
     pm_error = crossover["phase_margin_deg"] - truth("phase_margin_deg")
     assert np.median(np.abs(pm_error)) <= 3.0
     assert np.median(np.abs(fit.tau - truth("tau"))) <= 0.05
+

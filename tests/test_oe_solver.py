@@ -242,7 +242,8 @@ def test_a_first_fit_compiles_its_programs_once_and_ahead():
     # start fit runs (oe._compiling_ahead). A call whose signature differs from the one compiled
     # ahead would compile its program a second time, in the caller's thread. The solver keeps
     # each run's best start with its linearisation, so the diagnosis has no program of its own.
-    # The simulation's own initial state and bias (the default noise model's fit) are compiled
+    # The linear-parameter columns (for the exact projection of the Jacobian) and the
+    # simulation's own initial state and bias (the default noise model's fit) are compiled
     # ahead too. The solver's shapes (517 samples) are this test's own.
     compiled = []
 
@@ -258,7 +259,7 @@ def test_a_first_fit_compiles_its_programs_once_and_ahead():
     threads = lambda name: [thread for fun, thread in compiled if fun == name]
     assert threads("jit(_solve_lanes)") == ["pvid_jax-compile"], compiled
     assert threads("jit(_diagnose_batch)") == [], compiled
-    assert threads("jit(_simulation_batch)") == ["pvid_jax-compile"], compiled
+    assert threads("jit(_final_batch)") == ["pvid_jax-compile"], compiled
     assert threads("jit(_physical_batch)") in ([], ["pvid_jax-compile"]), compiled  # its shapes do not involve the samples
     np.testing.assert_allclose(fit.params["wc"], 2.0, rtol=1e-3)
 
