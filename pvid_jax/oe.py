@@ -2141,7 +2141,7 @@ def _projected_exactly(Phi, J):
     matrix, which steadies its steps but leaves Phi's directions below it unprojected: an
     initial state nearly collinear with another and the bias (s² 1e-10 of the largest) was
     taken as known, and the bounds of the parameters beside it came out low (heavy campaign
-    run 10's ωn, in z: 13.9 against 85.7 from the whole problem's Jacobian [dt/dz, Phi]).
+    run 1's Kp: 6.8e9 against 9.3e10 from the whole problem's Jacobian [dt/dz, Phi]).
     Projecting J again is enough: J = dt/dz - Phi·c for some c, whose share this removes.
     In NumPy, as a batched LAPACK call inside a compiled loop can deadlock (README)."""
     if not (np.all(np.isfinite(Phi)) and np.all(np.isfinite(J))):
