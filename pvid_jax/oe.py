@@ -1062,7 +1062,9 @@ def _diagnose_batch(z, data, *, cfg):
     """Residuals, Kaufman's Jacobian, linear parameters and prediction errors at z ``[runs, P]``
     (:func:`_linearization`, per run). Kaufman's Jacobian J = (I - P_Phi) dt/dz gives the Cramér-Rao
     bound of the nonlinear parameters with the linear ones (x0, bias) estimated beside them:
-    (JᵀJ)⁻¹ is the Schur complement of the joint information. The exact (Golub-Pereyra)
+    (JᵀJ)⁻¹ is the Schur complement of the joint information, once P_Phi is exact (this one
+    carries the solver's ridge; the covariances project it again, :func:`_projected_exactly`).
+    The exact (Golub-Pereyra)
     Jacobian of the projected residual adds a term in the range of Phi, proportional to the
     residual, which would only shrink the bound. :func:`_lm_pool` keeps the same at each run's
     best start; this program is compiled only where it did not (another solver, or the Padé
