@@ -62,11 +62,8 @@ def check_dt(dt, error: type[Exception] = ValueError) -> None:
 
 def padded_size(n: int) -> int:
     """``n`` rounded up to a power of two (at least 2) up to 16, then to a multiple of 16: the
-    batch sizes pvid_jax's batched programs are compiled for, so that nearby numbers of runs
-    share them. (Coarser steps cost the start fit more: it computes its padding rows; 43 -> 64
-    rows took 0.90 s against 0.70 s unpadded.) Never one row: XLA compiles a one-row batch
-    differently (ARX coefficients 1e-14 off those of the same run in any larger batch), which
-    the output-error fit amplified along its flat valleys to 7 % in one run's crossover."""
+    runs per call the solver's pool is compiled for, so that nearby numbers of runs share it
+    (its lanes are a fixed number whatever the runs, so this sets no row's arithmetic)."""
     return max(2, 1 << (n - 1).bit_length()) if n <= 16 else -(-n // 16) * 16
 
 
@@ -77,10 +74,20 @@ def padded_rows(x, count: int):
     return x[np.minimum(np.arange(count), len(x) - 1)]
 
 
+ROW_CHUNK = 16
+"""Rows per call of :func:`on_padded_rows`: every run goes through a program of this many
+rows, whatever its batch. XLA compiles batches of other sizes differently: the start fit's
+program gave the same run results 1 ulp apart in 2-5 rows and in 6 or more (a review's seed
+loop, 2026-12-22), which the output-error fit carries along its flat valleys. (8 rows made
+the campaign's start fit about 0.2 s slower than one call of 48; 16 about as fast.)"""
+
+
 def on_padded_rows(fn, *rows):
-    """``fn(*rows)`` with the arrays ``rows`` (same first axis, n) padded by repeats of their last
-    row to :func:`padded_size` (n), and the padding's outputs dropped (NumPy arrays). For
-    functions whose rows are independent (vmapped)."""
+    """``fn(*rows)`` called on :data:`ROW_CHUNK` rows at a time of the arrays ``rows`` (same
+    first axis, n), the last call's padded by repeats of the last row, and the padding's
+    outputs dropped (NumPy arrays). For functions whose rows are independent (vmapped): a
+    row's result is then the same bits in any batch."""
     n = len(rows[0])
-    padded = [padded_rows(x, padded_size(n)) for x in rows]
-    return jax.tree.map(lambda v: np.asarray(v)[:n], fn(*padded))
+    padded = [padded_rows(x, -(-n // ROW_CHUNK) * ROW_CHUNK) for x in rows]
+    calls = [fn(*(x[k:k + ROW_CHUNK] for x in padded)) for k in range(0, len(padded[0]), ROW_CHUNK)]
+    return jax.tree.map(lambda *parts: np.concatenate([np.asarray(v) for v in parts])[:n], *calls)

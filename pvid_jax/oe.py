@@ -24,7 +24,7 @@ import optimistix as optx
 
 from pvid_jax import _noise, _uncertainty
 from pvid_jax._linalg import cholesky_factor, cholesky_solve, factored_solve
-from pvid_jax._numerics import finite_real, float64, on_padded_rows, padded_rows, padded_size, whole_number
+from pvid_jax._numerics import ROW_CHUNK, finite_real, float64, on_padded_rows, padded_rows, padded_size, whole_number
 from pvid_jax.analysis import first_crossing, rational_phase
 from pvid_jax.delay import DelayedDiscrete, discretize, forced_response, free_response, pade_coefficients, simulate
 from pvid_jax.models import Model, _forward, get_model
@@ -805,10 +805,15 @@ def lane_chunk(n_samples: int) -> int:
     return max(1, min(LANE_CHUNK, (LANE_CHUNK * 2048) // max(int(n_samples), 1)))
 
 
-def _chunked_map(f, xs, batch_size: int):
+def _chunked_map(f, xs, batch_size: int, *, whole_group: bool = False):
     """``lax.map(f, xs, batch_size=...)`` with the lanes padded (last lane repeated) to a whole
-    number of groups: lax.map compiles a second copy of f for a remainder group."""
+    number of groups: lax.map compiles a second copy of f for a remainder group.
+    ``whole_group``: fewer lanes than a group are padded to one too, so that a lane's
+    arithmetic does not follow the batch's size (for programs run once per fit)."""
     n = jax.tree.leaves(xs)[0].shape[0]
+    if n < batch_size and whole_group:
+        xs = jax.tree.map(lambda v: jnp.concatenate([v, jnp.repeat(v[-1:], batch_size - n, axis=0)]), xs)
+        return jax.tree.map(lambda v: v[:n], jax.vmap(f)(xs))
     if n <= batch_size:
         return jax.vmap(f)(xs)
     pad = -n % batch_size
@@ -1069,7 +1074,7 @@ def _diagnose_batch(z, data, *, cfg):
     residual, which would only shrink the bound. :func:`_lm_pool` keeps the same at each run's
     best start; this program is compiled only where it did not (another solver, or the Padé
     range check chose another start)."""
-    return _chunked_map(lambda lane: _linearization(*lane, cfg), (z, data), lane_chunk(data["weight"].shape[-1]))
+    return _chunked_map(lambda lane: _linearization(*lane, cfg), (z, data), lane_chunk(data["weight"].shape[-1]), whole_group=True)
 
 
 @functools.partial(jax.jit, static_argnames=("cfg",), compiler_options=_RUN_ONCE)
@@ -1085,7 +1090,7 @@ def _final_batch(z, data, *, cfg):
         _, Phi, targets, bases = _system(z_run, run_data, cfg)
         return Phi, _simulation_errors(targets, bases, run_data, cfg) if whitened else None
 
-    return _chunked_map(lambda lane: one(*lane), (z, data), lane_chunk(data["weight"].shape[-1]))
+    return _chunked_map(lambda lane: one(*lane), (z, data), lane_chunk(data["weight"].shape[-1]), whole_group=True)
 
 
 @functools.partial(jax.jit, static_argnames=("cfg",), compiler_options=_RUN_ONCE)
@@ -1099,7 +1104,7 @@ def _full_jacobian_batch(z, data, *, cfg):
         _, Phi, _, _, _, d_error = _linear_parts(z_run, run_data, cfg)
         return jnp.concatenate([d_error, Phi], axis=1)
 
-    return _chunked_map(lambda lane: one(*lane), (z, data), lane_chunk(data["weight"].shape[-1]))
+    return _chunked_map(lambda lane: one(*lane), (z, data), lane_chunk(data["weight"].shape[-1]), whole_group=True)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1499,7 +1504,7 @@ class FittedModel:
         omega = np.asarray(omega, float)
         values = _params_to_rows(self.model, self.params)[None]
         with float64():
-            h = np.asarray(_responses(jnp.asarray(values), jnp.asarray(omega.ravel()), model=self.model)[0])
+            h = on_padded_rows(lambda v: _responses(v, omega.ravel(), model=self.model)[0], values)[0]
         h = h.reshape(omega.shape)
         return h * _plant_response(self.plant, omega) if open_loop else h
 
@@ -1529,7 +1534,7 @@ def _crossover_values(model: Model, params: dict, plant, *, grid=None):
         grid = np.geomspace(1e-3, top, int(round(500 * np.log10(top / 1e-3))))
     values = _params_to_rows(model, params)  # [runs, P]
     with float64():
-        response, phase = (np.asarray(v) for v in _responses(jnp.asarray(values), jnp.asarray(grid), model=model))
+        response, phase = on_padded_rows(lambda v: _responses(v, grid, model=model), values)
     with np.errstate(divide="ignore"):
         magnitude = np.log(np.abs(response))
     magnitude = magnitude + np.log(np.abs(_plant_response(plant, grid)))[None]
@@ -1539,8 +1544,7 @@ def _crossover_values(model: Model, params: dict, plant, *, grid=None):
         log_w = np.log(grid[k]) + fraction * (np.log(grid[k + 1]) - np.log(grid[k]))
     log_w = np.where(found, log_w, 0.0)
     with float64():
-        wc, response_at = (np.asarray(v) for v in _refine_crossover(jnp.asarray(values), jnp.asarray(log_w),
-                                                                    model=model, plant=plant))
+        wc, response_at = on_padded_rows(lambda v, lw: _refine_crossover(v, lw, model=model, plant=plant), values, log_w)
     # continuous phase at wc: the grid's continuous phase at the bracket plus the (small)
     # principal-value step from there to wc
     response_at = response_at * _plant_response(plant, np.where(np.isfinite(wc), wc, 1.0))  # no crossing: NaN
@@ -1557,8 +1561,7 @@ def _crossover_gradients(model: Model, params: dict, plant, wc):
     """d(wc, PM deg, tau_e)/dθ ``[runs, 3, P]`` by the implicit function theorem at |L(j wc)| = 1."""
     values = _params_to_rows(model, params)
     with float64():
-        jac_theta, jac_w = _loop_jacobians(jnp.asarray(values), jnp.asarray(wc), model=model, plant=plant)
-    jac_theta, jac_w = np.asarray(jac_theta), np.asarray(jac_w)
+        jac_theta, jac_w = on_padded_rows(lambda v, w: _loop_jacobians(v, w, model=model, plant=plant), values, wc)
     dwc = -jac_theta[:, 0, :] / jac_w[:, 0:1]
     dphase = jac_theta[:, 1, :] + jac_w[:, 1:2] * dwc
     return dwc, np.degrees(dphase), dphase
@@ -1732,7 +1735,10 @@ class OEFit:
             raise ValueError(f"omega must be [freqs] or [runs = {self.n_runs}, freqs]; got shape {omega.shape}")
         values = _params_to_rows(self.model, self.params)
         with float64():
-            h = np.asarray(_responses(jnp.asarray(values), jnp.asarray(omega), model=self.model)[0])
+            if omega.ndim == 2:
+                h = on_padded_rows(lambda v, w: _responses(v, w, model=self.model)[0], values, omega)
+            else:
+                h = on_padded_rows(lambda v: _responses(v, omega, model=self.model)[0], values)
         return h * _plant_response(self.plant, omega) if open_loop else h
 
     def bode(self, omega, *, open_loop: bool = True, corrected: bool = True) -> dict:
@@ -1751,8 +1757,8 @@ class OEFit:
         if omega.ndim != 1 or not np.all(np.isfinite(omega) & (omega > 0)):
             raise ValueError(f"omega must be a 1-D array of positive, finite frequencies (rad/s); got {omega!r}")
         with float64():
-            values, w = jnp.asarray(_params_to_rows(self.model, self.params)), jnp.asarray(omega)
-            response, phase, jacobian = (np.asarray(v) for v in _responses_with_jacobian(values, w, model=self.model))
+            response, phase, jacobian = on_padded_rows(lambda v: _responses_with_jacobian(v, omega, model=self.model),
+                                                       _params_to_rows(self.model, self.params))
         if open_loop:
             response = response * _plant_response(self.plant, omega)[None]
             phase = phase + _plant_phase(self.plant, omega)[None]
@@ -2040,7 +2046,7 @@ def fit_oe(
     if solver == "lm":  # the pool's limits are data: other limits compile nothing new
         solve_data = dict(data, **_lm_limits(runs.n_runs, **limits))
         settings.update(dict.fromkeys(_LM_LIMITS))
-    z_spec = jax.ShapeDtypeStruct((padded_size(runs.n_runs), cfg.n_params), np.float64)
+    z_spec = jax.ShapeDtypeStruct((ROW_CHUNK, cfg.n_params), np.float64)  # on_padded_rows' calls
     # Compiled while the start fit runs. Clean campaign, first call minus a repeat, alternating
     # processes: 9.5-11.6 s -> 7.1-7.5 s.
     jobs = [_solver_signature(device_list, (runs.n_runs, int(starts), 2, cfg.n_params), solve_data, runs_per_call,

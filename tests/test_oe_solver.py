@@ -455,6 +455,27 @@ def test_a_campaign_run_alone_equals_it_in_a_batch():
     np.testing.assert_allclose(alone.tau[0], batch.tau[1], rtol=1e-9)
 
 
+def test_a_run_alone_is_the_same_bits_as_in_a_batch_of_another_size():
+    # Invariant: a run's results do not depend on its batch. A review (2026-12-22) found them
+    # 1 ulp apart on these runs: XLA compiled the start fit's batch of 2 rows (one run, padded)
+    # and of 8 (five runs) differently, and the crossover's programs for 1 row and for 5. Every
+    # per-run program now runs a fixed number of rows (ROW_CHUNK, or a whole group of lanes).
+    from pvid_jax import fit_arx
+
+    runs = synthetic.seed_loop(noise="white", n_runs=5, seed=2)
+    batch, alone = fit_oe(runs, model="crossover"), fit_oe(runs.select([1]), model="crossover")
+    for name in ("tau", "cost", "start_costs", "start_steps", "vaf", "simulated", "covariance_factor", "whiteness_p"):
+        np.testing.assert_array_equal(getattr(alone, name)[0], getattr(batch, name)[1], err_msg=name)
+    for key, value in alone.crossover().items():
+        np.testing.assert_array_equal(value[0], batch.crossover()[key][1], err_msg=key)
+    omega = np.array([0.5, 2.0, 8.0])
+    for key in ("magnitude_db", "phase_deg_stderr"):
+        np.testing.assert_array_equal(alone.bode(omega)[key][0], batch.bode(omega)[key][1], err_msg=key)
+    arx_batch, arx_alone = fit_arx(runs, entry=8), fit_arx(runs.select([1]), entry=8)
+    np.testing.assert_array_equal(arx_alone.a[0], arx_batch.a[1])
+    np.testing.assert_array_equal(arx_alone.b[0], arx_batch.b[1])
+
+
 def test_a_short_run_alone_equals_it_padded_in_a_batch():
     # Before: a short run padded in a batch took its start grid from the padding (its lowest
     # frequency from the batch's length) and its residual variance on the padded rows' dof.
