@@ -811,14 +811,11 @@ def _chunked_map(f, xs, batch_size: int, *, whole_group: bool = False):
     ``whole_group``: fewer lanes than a group are padded to one too, so that a lane's
     arithmetic does not follow the batch's size (for programs run once per fit)."""
     n = jax.tree.leaves(xs)[0].shape[0]
-    if n < batch_size and whole_group:
-        xs = jax.tree.map(lambda v: jnp.concatenate([v, jnp.repeat(v[-1:], batch_size - n, axis=0)]), xs)
-        return jax.tree.map(lambda v: v[:n], jax.vmap(f)(xs))
-    if n <= batch_size:
+    if n <= batch_size and not whole_group:
         return jax.vmap(f)(xs)
     pad = -n % batch_size
     padded = jax.tree.map(lambda v: jnp.concatenate([v, jnp.repeat(v[-1:], pad, axis=0)]), xs) if pad else xs
-    out = jax.lax.map(f, padded, batch_size=batch_size)
+    out = jax.vmap(f)(padded) if n <= batch_size else jax.lax.map(f, padded, batch_size=batch_size)
     return jax.tree.map(lambda v: v[:n], out)
 
 

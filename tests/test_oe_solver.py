@@ -466,11 +466,13 @@ def test_a_run_alone_is_the_same_bits_as_in_a_batch_of_another_size():
     batch, alone = fit_oe(runs, model="crossover"), fit_oe(runs.select([1]), model="crossover")
     for name in ("tau", "cost", "start_costs", "start_steps", "vaf", "simulated", "covariance_factor", "whiteness_p"):
         np.testing.assert_array_equal(getattr(alone, name)[0], getattr(batch, name)[1], err_msg=name)
+    crossover = batch.crossover()
     for key, value in alone.crossover().items():
-        np.testing.assert_array_equal(value[0], batch.crossover()[key][1], err_msg=key)
+        np.testing.assert_array_equal(value[0], crossover[key][1], err_msg=key)
     omega = np.array([0.5, 2.0, 8.0])
+    bode_alone, bode_batch = alone.bode(omega), batch.bode(omega)
     for key in ("magnitude_db", "phase_deg_stderr"):
-        np.testing.assert_array_equal(alone.bode(omega)[key][0], batch.bode(omega)[key][1], err_msg=key)
+        np.testing.assert_array_equal(bode_alone[key][0], bode_batch[key][1], err_msg=key)
     arx_batch, arx_alone = fit_arx(runs, entry=8), fit_arx(runs.select([1]), entry=8)
     np.testing.assert_array_equal(arx_alone.a[0], arx_batch.a[1])
     np.testing.assert_array_equal(arx_alone.b[0], arx_batch.b[1])
